@@ -1,0 +1,50 @@
+# Two entry points for a newcomer: `make up` (run the service) and `make test` (run every test).
+# Both set up what they need on a fresh machine first.
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+SYSSTAMP := $(VENV)/.system-packages
+APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 ffmpeg chromium
+NODE_TOOLS := tools/node_modules/.installed
+
+.PHONY: up test install system-packages clean openapi
+
+up: install
+	$(PY) -m service
+
+test: install $(NODE_TOOLS)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+install: $(SYSSTAMP) $(STAMP)
+
+# System libraries: EGL/Mesa for offscreen rendering, espeak-ng for synthetic speech, chromium for
+# the dashboard tests. Installed only when running as root and something is missing.
+$(SYSSTAMP):
+	@mkdir -p $(VENV)
+	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = "0" ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing; \
+	  else echo "please install:$$missing (apt-get)"; fi; fi
+	@touch $@
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	# mediapipe depends on the GUI build of opencv-contrib-python, which shares the cv2/ folder with
+	# the headless build and needs libGL; reinstalling the headless build over it makes cv2 headless.
+	$(PY) -m pip install -q --force-reinstall --no-deps opencv-contrib-python-headless==4.11.0.86
+	$(PY) -m pip check
+	@touch $@
+
+# The Khronos glTF validator (npm) used by the export tests.
+$(NODE_TOOLS): tools/package.json
+	cd tools && npm install --no-audit --no-fund --silent
+	@touch $@
+
+openapi: install
+	$(PY) -m service.openapi_dump openapi/openapi.json
+
+clean:
+	rm -rf $(VENV) tools/node_modules

@@ -1,0 +1,53 @@
+"""The ``psfa`` command line. Thin: each sub-command lives in ``psfa/commands/<name>.py``.
+
+A command module defines ``register(subparsers)``, which adds its parser and sets ``func`` to a
+callable taking the parsed namespace and returning the exit code. Errors the user can fix are raised
+as :class:`psfa.errors.UserError` and printed as one line with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import pkgutil
+import sys
+
+import psfa
+import psfa.commands
+from psfa.errors import UserError
+
+log = logging.getLogger("psfa")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="psfa", description="Personalized speech-driven 3D facial animation")
+    parser.add_argument("--version", action="version", version=f"psfa {psfa.__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for info in sorted(pkgutil.iter_modules(psfa.commands.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"psfa.commands.{info.name}")
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        sys.stderr.write(f"psfa {args.command}: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

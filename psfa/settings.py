@@ -1,0 +1,98 @@
+"""Product settings, one pydantic-settings model read from ``PSFA_*`` environment variables.
+
+The service, the workers and the CLI all read this; the ML modules themselves take explicit configs.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+#: The development secret. Refused when ``PSFA_ENV`` is not ``development``.
+INSECURE_DEV_SECRET = "psfa-development-secret-do-not-use-in-production"
+
+
+class Environment(str, Enum):
+    development = "development"
+    production = "production"
+    test = "test"
+
+
+def _default_data_dir() -> Path:
+    return Path.home() / ".local" / "share" / "psfa"
+
+
+class Settings(BaseSettings):
+    """All knobs of a PSFA deployment. Env prefix ``PSFA_`` (e.g. ``PSFA_PORT=9000``)."""
+
+    model_config = SettingsConfigDict(env_prefix="PSFA_", env_file=None, extra="ignore")
+
+    env: Environment = Environment.development
+    data_dir: Path = Field(default_factory=_default_data_dir)
+    database_url: str | None = None
+    """SQLAlchemy URL; default ``sqlite:///<data_dir>/psfa.db``."""
+    broker_url: str | None = None
+    """Celery broker; default the embedded kombu ``filesystem://`` transport under ``<data_dir>/broker``."""
+    storage_url: str | None = None
+    """Artifact store; default ``file://<data_dir>/artifacts``; ``s3://bucket/prefix`` for S3."""
+    secret_key: str = INSECURE_DEV_SECRET
+    """Signs session cookies, CSRF tokens and webhooks."""
+    bootstrap_dev_keys: bool = True
+    """Create an admin key and a demo tenant key on first start (development only)."""
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=1, le=65535)
+    log_level: str = "INFO"
+    max_upload_mb: int = Field(default=500, ge=1)
+    enroll_min_seconds: float = Field(default=20.0, gt=0)
+    enroll_max_seconds: float = Field(default=180.0, gt=0)
+    animate_max_seconds: float = Field(default=600.0, gt=0)
+    base_model_dir: Path | None = None
+    """Checkpoint folder of the base model; default the one shipped inside the package."""
+    aux_corpora: list[Path] = Field(default_factory=list)
+    """Auxiliary corpora (folders) the enroll job trains with, besides the synthetic one."""
+
+    @model_validator(mode="after")
+    def _check(self) -> "Settings":
+        if self.enroll_min_seconds >= self.enroll_max_seconds:
+            raise ValueError("enroll_min_seconds must be below enroll_max_seconds")
+        if self.env is Environment.production:
+            if self.secret_key == INSECURE_DEV_SECRET or len(self.secret_key) < 32:
+                raise ValueError(
+                    "PSFA_SECRET_KEY must be set to a random string of 32+ characters outside development"
+                )
+            if self.bootstrap_dev_keys:
+                raise ValueError("PSFA_BOOTSTRAP_DEV_KEYS must be false outside development")
+        return self
+
+    # Resolved locations -------------------------------------------------------------------------
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{self.data_dir / 'psfa.db'}"
+
+    @property
+    def broker_dir(self) -> Path:
+        return self.data_dir / "broker"
+
+    @property
+    def resolved_broker_url(self) -> str:
+        return self.broker_url or "filesystem://"
+
+    @property
+    def uses_embedded_broker(self) -> bool:
+        return self.resolved_broker_url.startswith("filesystem://")
+
+    @property
+    def resolved_storage_url(self) -> str:
+        return self.storage_url or f"file://{self.data_dir / 'artifacts'}"
+
+    @property
+    def max_upload_bytes(self) -> int:
+        return self.max_upload_mb * 1024 * 1024
+
+
+def get_settings() -> Settings:
+    """Read settings from the environment (a fresh object each call: no global state)."""
+    return Settings()

@@ -1,0 +1,26 @@
+"""The ML core stays independent of the service and the workers."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_psfa_imports_nothing_from_service_or_worker() -> None:
+    offenders = []
+    for path in (REPO / "psfa").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [f"{path}: {n}" for n in names if n.split(".")[0] in ("service", "worker")]
+    assert not offenders, offenders
+
+
+def test_fixed_top_level() -> None:
+    for name in ("README.md", "pyproject.toml", "Makefile", ".ci/run", "psfa", "service", "worker", "deploy", "tests", "openapi", "docs"):
+        assert (REPO / name).exists(), name
