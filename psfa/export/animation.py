@@ -121,7 +121,7 @@ class Animation:
 
         topo = get_topology(topology) if isinstance(topology, str) else topology
         d = np.asarray(displacements)
-        if d.ndim != 3:
+        if d.ndim != 3 or d.shape[2] != 3:
             raise AnimationError(f"displacements must be (T, N, 3), got shape {d.shape}")
         try:
             topo.check_vertices(d, "displacements")
