@@ -1,0 +1,145 @@
+"""libespeak-ng through ctypes: speech plus exact phoneme and word timings.
+
+The library is initialised in synchronous mode with phoneme events; a synth callback collects the
+samples and the PHONEME / WORD events, whose ``sample`` field gives the exact sample position (at the
+library's 22.05 kHz). libespeak-ng keeps one global state per process, so :func:`get_engine` returns
+one engine per process and the engine serialises calls with a lock.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from psfa.errors import UserError
+
+_AUDIO_OUTPUT_SYNCHRONOUS = 2
+_INIT_PHONEME_EVENTS = 0x0001
+_INIT_DONT_EXIT = 0x8000
+_POS_CHARACTER = 1
+_EV_END_LIST, _EV_WORD, _EV_PHONEME = 0, 1, 7
+_PARAM_RATE, _PARAM_VOLUME, _PARAM_PITCH, _PARAM_RANGE, _PARAM_WORDGAP = 1, 2, 3, 4, 7
+
+
+class _Event(ctypes.Structure):
+    _fields_ = [("type", ctypes.c_int), ("unique_identifier", ctypes.c_uint), ("text_position", ctypes.c_int),
+                ("length", ctypes.c_int), ("audio_position", ctypes.c_int), ("sample", ctypes.c_int),
+                ("user_data", ctypes.c_void_p), ("id", ctypes.c_char * 8)]
+
+
+_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_short), ctypes.c_int, ctypes.POINTER(_Event))
+
+
+@dataclass(frozen=True)
+class Voice:
+    """espeak-ng voice settings: ``name`` like ``"en-us+m3"``, rate in words/min, pitch and range 0-100."""
+
+    name: str = "en-us"
+    rate: int = 170
+    pitch: int = 50
+    range: int = 50
+    word_gap: int = 0
+
+
+@dataclass(frozen=True)
+class Phoneme:
+    """One phoneme with its interval in seconds (``end`` = start of the next event)."""
+
+    name: str
+    start: float
+    end: float
+    word: int  # index of the word it belongs to (-1 for pauses before the first word)
+
+
+@dataclass
+class Utterance:
+    """Synthesised speech: ``audio (S,)`` float32 at ``sample_rate``, phonemes and word start times."""
+
+    audio: np.ndarray
+    sample_rate: int
+    phonemes: list[Phoneme]
+    words: list[tuple[str, float]]
+
+    @property
+    def seconds(self) -> float:
+        return self.audio.size / self.sample_rate
+
+
+class EspeakEngine:
+    """One handle on libespeak-ng (use :func:`get_engine`)."""
+
+    def __init__(self) -> None:
+        path = ctypes.util.find_library("espeak-ng") or "libespeak-ng.so.1"
+        try:
+            self._lib = ctypes.CDLL(path)
+        except OSError as exc:
+            raise UserError("libespeak-ng is not installed (Debian: apt-get install espeak-ng)", code="missing-dependency") from exc
+        lib = self._lib
+        lib.espeak_Initialize.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_char_p, ctypes.c_int]
+        lib.espeak_Synth.argtypes = [ctypes.c_char_p, ctypes.c_size_t, ctypes.c_uint, ctypes.c_int, ctypes.c_uint,
+                                     ctypes.c_uint, ctypes.c_void_p, ctypes.c_void_p]
+        lib.espeak_SetVoiceByName.argtypes = [ctypes.c_char_p]
+        lib.espeak_SetParameter.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int]
+        self.sample_rate = int(lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, None,
+                                                     _INIT_PHONEME_EVENTS | _INIT_DONT_EXIT))
+        if self.sample_rate <= 0:
+            raise UserError("libespeak-ng failed to initialise (espeak-ng-data missing?)", code="missing-dependency")
+        self._lock = threading.Lock()
+        self._chunks: list[np.ndarray] = []
+        self._events: list[tuple[int, int, int, int, bytes]] = []
+        self._callback = _CALLBACK(self._on_synth)  # keep a reference: ctypes must not free it
+        lib.espeak_SetSynthCallback(self._callback)
+
+    def _on_synth(self, wav, n, events) -> int:
+        if n > 0:
+            self._chunks.append(np.ctypeslib.as_array(wav, shape=(n,)).copy())
+        i = 0
+        while events[i].type != _EV_END_LIST:
+            e = events[i]
+            if e.type in (_EV_WORD, _EV_PHONEME):
+                self._events.append((e.type, e.sample, e.text_position, e.length, bytes(e.id)))
+            i += 1
+        return 0
+
+    def synth(self, text: str, voice: Voice = Voice()) -> Utterance:
+        """Speak ``text``; return audio at :attr:`sample_rate` with phoneme and word timings."""
+        data = text.encode("utf-8")
+        with self._lock:
+            if self._lib.espeak_SetVoiceByName(voice.name.encode()) != 0:
+                raise UserError(f"espeak-ng has no voice {voice.name!r}")
+            for param, value in ((_PARAM_RATE, voice.rate), (_PARAM_PITCH, voice.pitch),
+                                 (_PARAM_RANGE, voice.range), (_PARAM_WORDGAP, voice.word_gap), (_PARAM_VOLUME, 100)):
+                self._lib.espeak_SetParameter(param, int(value), 0)
+            self._chunks, self._events = [], []
+            rc = self._lib.espeak_Synth(data, len(data) + 1, 0, _POS_CHARACTER, 0, 0, None, None)
+            chunks, events = self._chunks, self._events
+            self._chunks, self._events = [], []
+        if rc != 0:
+            raise RuntimeError(f"espeak_Synth failed with code {rc}")
+        audio = (np.concatenate(chunks).astype(np.float32) / 32768.0) if chunks else np.zeros(0, np.float32)
+        sr = float(self.sample_rate)
+        starts: list[tuple[str, float, int]] = []
+        words: list[tuple[str, float]] = []
+        for etype, sample, pos, length, ident in events:
+            if etype == _EV_WORD:
+                word = data[max(pos - 1, 0): max(pos - 1, 0) + length].decode("utf-8", "replace")
+                words.append((word, sample / sr))
+            else:
+                starts.append((ident.split(b"\0")[0].decode("ascii", "replace"), sample / sr, len(words) - 1))
+        phonemes = []
+        for k, (name, start, word) in enumerate(starts):
+            end = starts[k + 1][1] if k + 1 < len(starts) else audio.size / sr
+            if end > start:
+                phonemes.append(Phoneme(name=name, start=start, end=end, word=word))
+        return Utterance(audio=audio, sample_rate=self.sample_rate, phonemes=phonemes, words=words)
+
+
+@functools.cache
+def get_engine() -> EspeakEngine:
+    """The process-wide engine (libespeak-ng itself is a process-global singleton)."""
+    return EspeakEngine()
