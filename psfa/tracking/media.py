@@ -135,10 +135,11 @@ class TimedFrame:
     image: np.ndarray
 
 
-def iter_frames(path: Path, max_long_side: int = 0) -> Iterator[TimedFrame]:
+def iter_frames(path: Path, max_long_side: int = 0, end_s: float | None = None) -> Iterator[TimedFrame]:
     """Yield the video's frames in order, one at a time (bounded memory).
 
-    ``max_long_side`` > 0 downscales frames whose long side is larger (aspect ratio kept).
+    ``max_long_side`` > 0 downscales frames whose long side is larger (aspect ratio kept); frames at
+    or after ``end_s`` seconds are not decoded.
     """
     import av
 
@@ -163,6 +164,8 @@ def iter_frames(path: Path, max_long_side: int = 0) -> Iterator[TimedFrame]:
                 t = float(t) - start
                 if t <= last_t:  # duplicated or out-of-order timestamps: keep the clock monotonic
                     t = last_t + 1e-3
+                if end_s is not None and t >= end_s - 1e-6:
+                    break
                 last_t = t
                 if scale != 1.0:
                     image = frame.to_ndarray(format="rgb24", width=size[0], height=size[1])

@@ -25,7 +25,7 @@ from psfa.tracking import geometry as geo
 from psfa.tracking.config import TrackConfig
 from psfa.tracking.landmarks import FaceMeshTracker
 from psfa.tracking.media import decode_audio, iter_frames, probe
-from psfa.tracking.quality import build_report
+from psfa.tracking.quality import build_report, lip_speech_sync
 from psfa.tracking.recording import Recording
 from psfa.tracking.smoothing import closure_lift_mm, get_smoothing, jitter_mm, smooth_motion, smooth_series
 
@@ -58,7 +58,7 @@ def _landmark_pass(path: Path, config: TrackConfig, fps_hint: float, duration_s:
     size = (0, 0)
     empty = np.full((478, 3), np.nan, np.float32)
     with FaceMeshTracker(config.min_detection_confidence, config.min_tracking_confidence, check_every) as fm:
-        for frame in iter_frames(path, config.max_long_side):
+        for frame in iter_frames(path, config.max_long_side, config.end_s):
             size = (frame.image.shape[1], frame.image.shape[0])
             out = fm.process(frame.image)
             times.append(frame.t)
@@ -118,23 +118,24 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
     cfg = config or TrackConfig()
     progress = progress or _noop
     path = Path(video_path)
-    topo = get_topology(cfg.topology)
-    if topo.num_vertices != NUM_VERTICES:
-        raise ValueError(f"only the {NUM_VERTICES}-vertex MediaPipe topology can be tracked, not {cfg.topology!r}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     progress("probe", 0.0)
     info = probe(path)
     if not info.has_audio:
         raise InputMediaError(f"{path.name} has no audio track; enrollment needs the voice", code="no-audio")
-    check_duration(info.duration_s, cfg, path.name)
+    header_s = min(info.duration_s, cfg.end_s) if cfg.end_s is not None else info.duration_s
+    check_duration(header_s, cfg, path.name)
+    topo = get_topology(cfg.topology)
+    if topo.num_vertices != NUM_VERTICES:
+        raise ValueError(f"only the {NUM_VERTICES}-vertex MediaPipe topology can be tracked, not {cfg.topology!r}")
 
     progress("audio", 0.0)
     audio = decode_audio(path, cfg.sample_rate, info.video_start_s, cfg.av_offset_s)
     timings["audio"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    times, marks, counts, (w, h) = _landmark_pass(path, cfg, info.fps, info.duration_s, progress)
+    times, marks, counts, (w, h) = _landmark_pass(path, cfg, info.fps, header_s, progress)
     timings["landmarks"] = time.perf_counter() - t1
     step = float(np.median(np.diff(times))) if len(times) > 1 else 1.0 / (info.fps or 25.0)
     duration = float(times[-1] + step)
@@ -192,6 +193,10 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
         mm_per_px=k, audio_offset_s=cfg.av_offset_s + (info.audio_start_s or 0.0) - info.video_start_s,
         smoothing=cfg.smoothing, timings_s=timings)
 
+    n_audio = int(round(num / cfg.fps * cfg.sample_rate))
+    audio = audio[:n_audio] if audio.size >= n_audio else np.pad(audio, (0, n_audio - audio.size))
+    quality["lip_speech_sync"] = lip_speech_sync(gap, audio, cfg.fps, cfg.sample_rate)
+
     transcript, words = "", []
     if cfg.asr:
         from psfa.tracking.asr import transcribe
@@ -205,8 +210,6 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
     quality["timings_s"] = {k2: round(v, 3) for k2, v in timings.items()}
     quality["speed_fps"] = round(len(times) / max(timings["landmarks"] + timings["align_smooth"], 1e-9), 1)
 
-    n_audio = int(round(num / cfg.fps * cfg.sample_rate))
-    audio = audio[:n_audio] if audio.size >= n_audio else np.pad(audio, (0, n_audio - audio.size))
     rec = Recording(audio=audio, displacements=smoothed, identity=identity.astype(np.float32),
                     head_pose=poses.astype(np.float32), confidence=confidence, transcript=transcript,
                     quality=quality, topology=topo.name, source=path.name, words=words,

@@ -50,3 +50,46 @@ def build_report(*, duration_s: float, frames: int, times: np.ndarray, tracked: 
         "smoothing": smoothing,
         "timings_s": {k: round(v, 3) for k, v in timings_s.items()},
     }
+
+
+def frame_rms(audio: np.ndarray, num_frames: int, fps: float = 25.0, sample_rate: int = 16000) -> np.ndarray:
+    """``(num_frames,)`` RMS amplitude of each video frame's span of ``(S,)`` audio."""
+    hop = sample_rate / fps
+    out = np.zeros(num_frames)
+    for k in range(num_frames):
+        seg = np.asarray(audio[int(round(k * hop)) : int(round((k + 1) * hop))], np.float64)
+        out[k] = np.sqrt(np.mean(seg**2)) if seg.size else 0.0
+    return out
+
+
+def _moving(x: np.ndarray, w: int) -> np.ndarray:
+    pad = np.pad(x, (w // 2, w // 2), mode="edge")
+    return np.convolve(pad, np.ones(w) / w, mode="valid")[: len(x)]
+
+
+def _lagged_corr(a: np.ndarray, b: np.ndarray, lag: int) -> float:
+    """Pearson correlation of ``a[t]`` with ``b[t - lag]`` (negative lag: ``a`` leads)."""
+    n = min(len(a), len(b))
+    a, b = a[:n], b[:n]
+    x, y = (a[lag:], b[: n - lag]) if lag >= 0 else (a[: n + lag], b[-lag:])
+    if x.size < 3 or np.std(x) == 0 or np.std(y) == 0:
+        return 0.0
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def lip_speech_sync(lip_gap: np.ndarray, audio: np.ndarray, fps: float = 25.0, sample_rate: int = 16000,
+                    window: int = 7, max_lag: int = 8) -> dict:
+    """Do the lips move when the person speaks? Correlation of lip activity with the speech envelope.
+
+    Lip activity is the moving standard deviation of the inner-lip gap over ``window`` frames (0.28 s:
+    about a syllable), the envelope the moving mean of the per-frame audio RMS over the same window.
+    Returns the best Pearson correlation over lags in ``[-max_lag, max_lag]`` frames and that lag
+    (negative: the lips lead the sound, as they naturally do by ~0.1-0.2 s). Measured on real clips:
+    see docs/benchmarks/tracking.md (v_tedlieu_01: 0.43 at -4 frames; circular-shift null p99 0.15).
+    """
+    g = np.asarray(lip_gap, np.float64)
+    activity = np.sqrt(np.maximum(_moving(g**2, window) - _moving(g, window) ** 2, 0.0))
+    envelope = _moving(frame_rms(audio, len(g), fps, sample_rate), window)
+    corrs = {lag: _lagged_corr(activity, envelope, lag) for lag in range(-max_lag, max_lag + 1)}
+    best = max(corrs, key=corrs.get)
+    return {"correlation": round(corrs[best], 3), "lag_frames": int(best), "lag_s": round(best / fps, 3)}

@@ -28,6 +28,7 @@ PRESETS: dict[str, SmoothingConfig] = {
     "none": SmoothingConfig(1, 1, 2),
     "default": SmoothingConfig(5, 9, 2),
     "light": SmoothingConfig(5, 5, 2),
+    "lips-off": SmoothingConfig(1, 9, 2),
     "strong": SmoothingConfig(7, 13, 2),
 }
 
@@ -80,15 +81,20 @@ def jitter_mm(displacements: np.ndarray, vertices: np.ndarray) -> float:
 def closure_lift_mm(raw_gap: np.ndarray, smooth_gap: np.ndarray, closed_mm: float | None = None) -> dict:
     """How much smoothing fills in lip closures.
 
-    Closures are local minima of the raw inner-lip gap below ``closed_mm`` (default: the raw gap's
-    10th percentile + 1 mm). Returns the number of closures and the mean / 90th percentile of
-    ``smooth - raw`` at them (0 = closures kept; positive = the lips no longer meet).
+    A closure event is a run of frames whose raw inner-lip gap is below ``closed_mm`` (default: the
+    raw gap's 10th percentile + 1 mm). Per event the lift is ``min(smooth) - min(raw)`` over the run
+    (0 = the lips still meet as deeply; positive = closures filled in). Returns the event count and
+    the mean / 90th percentile lift in mm.
     """
     g = np.asarray(raw_gap, np.float64)
     s = np.asarray(smooth_gap, np.float64)
-    thr = closed_mm if closed_mm is not None else float(np.percentile(g, 10) + 1.0)
-    idx = np.flatnonzero((g[1:-1] <= g[:-2]) & (g[1:-1] < g[2:]) & (g[1:-1] < thr)) + 1
-    if idx.size == 0:
+    if g.size == 0:
         return {"closures": 0, "mean_lift_mm": 0.0, "p90_lift_mm": 0.0}
-    lift = s[idx] - g[idx]
-    return {"closures": int(idx.size), "mean_lift_mm": float(lift.mean()), "p90_lift_mm": float(np.percentile(lift, 90))}
+    thr = closed_mm if closed_mm is not None else float(np.percentile(g, 10) + 1.0)
+    m = np.concatenate([[0], (g < thr).astype(np.int8), [0]])
+    d = np.diff(m)
+    runs = list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+    if not runs:
+        return {"closures": 0, "mean_lift_mm": 0.0, "p90_lift_mm": 0.0}
+    lift = np.array([s[a:b].min() - g[a:b].min() for a, b in runs])
+    return {"closures": len(runs), "mean_lift_mm": float(lift.mean()), "p90_lift_mm": float(np.percentile(lift, 90))}
