@@ -1,0 +1,52 @@
+"""Helpers for tracking tests: write small videos with PyAV."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+
+def write_video(path: Path, frames, fps: float = 25.0, audio: np.ndarray | None = None, sample_rate: int = 16000,
+                crf: int = 12) -> Path:
+    """Encode ``frames`` (iterable of ``(H, W, 3)`` uint8 RGB) to H.264, with mono AAC ``audio`` if given."""
+    import av
+
+    frames = list(frames)
+    h, w = frames[0].shape[:2]
+    with av.open(str(path), "w") as out:
+        vs = out.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+        vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
+        vs.options = {"crf": str(crf), "preset": "veryfast"}
+        as_ = None
+        if audio is not None:
+            as_ = out.add_stream("aac", rate=sample_rate)
+            as_.layout = "mono"
+        for im in frames:
+            for pkt in vs.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format="rgb24")):
+                out.mux(pkt)
+        for pkt in vs.encode(None):
+            out.mux(pkt)
+        if as_ is not None:
+            pcm = (np.clip(audio, -1, 1) * 32767).astype(np.int16)
+            step = 1024
+            for k in range(0, len(pcm), step):
+                chunk = pcm[k : k + step]
+                fr = av.AudioFrame.from_ndarray(chunk[None, :], format="s16", layout="mono")
+                fr.sample_rate = sample_rate
+                fr.pts = k
+                for pkt in as_.encode(fr):
+                    out.mux(pkt)
+            for pkt in as_.encode(None):
+                out.mux(pkt)
+    return path
+
+
+def speechlike_audio(seconds: float, sample_rate: int = 16000, seed: int = 0) -> np.ndarray:
+    """Noise bursts (syllables) separated by pauses, for files that need an audio track."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * sample_rate)
+    t = np.arange(n) / sample_rate
+    env = (np.sin(2 * np.pi * 4.0 * t) > 0.2).astype(np.float32)
+    return (0.2 * env * rng.standard_normal(n)).astype(np.float32)
