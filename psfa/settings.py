@@ -54,6 +54,27 @@ class Settings(BaseSettings):
     aux_corpora: list[Path] = Field(default_factory=list)
     """Auxiliary corpora (folders) the enroll job trains with, besides the synthetic one."""
 
+    # Service and workers (service/, worker/) -------------------------------------------------------
+    session_max_age_s: int = Field(default=12 * 3600, ge=60)
+    """Lifetime of the dashboard's signed session cookie."""
+    job_max_attempts: int = Field(default=3, ge=1)
+    """A job whose worker dies this many times fails with problem type ``worker-lost``."""
+    job_lease_s: float = Field(default=30.0, gt=0)
+    """A running job's lease; renewed while it progresses; an expired lease means its worker is gone."""
+    worker_heartbeat_s: float = Field(default=5.0, gt=0)
+    """How often a worker writes its heartbeat and looks for jobs of lost workers."""
+    worker_concurrency: int = Field(default=1, ge=1)
+    task_soft_time_limit_s: int = Field(default=3 * 3600, ge=1)
+    task_time_limit_s: int = Field(default=3 * 3600 + 300, ge=1)
+    broker_visibility_timeout_s: int = Field(default=4 * 3600, ge=1)
+    """Redis: an unacknowledged message returns to the queue after this long."""
+    webhook_max_attempts: int = Field(default=6, ge=1)
+    webhook_timeout_s: float = Field(default=10.0, gt=0)
+    prefer_wait_max_s: float = Field(default=60.0, ge=0)
+    """The longest ``Prefer: wait=N`` honoured."""
+    embedded_worker: bool = True
+    """``python -m service`` also starts one worker subprocess (both queues)."""
+
     @model_validator(mode="after")
     def _check(self) -> "Settings":
         if self.enroll_min_seconds >= self.enroll_max_seconds:

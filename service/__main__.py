@@ -1,20 +1,75 @@
-"""``python -m service``: run the service on one machine with embedded defaults (``make up``)."""
+"""``python -m service`` (``make up``): the API (uvicorn), one Celery worker subprocess on both queues
+and the dashboard, on one machine with the embedded defaults (SQLite, filesystem broker, local
+storage). In development the first start creates an admin key and a demo tenant key and prints them
+once. Ctrl-C stops both processes.
+
+``python -m service --no-worker`` runs the API alone (several machines: see docs/deploy.md).
+"""
 
 from __future__ import annotations
 
+import argparse
 import logging
+import os
+import signal
+import subprocess
+import sys
 
 import uvicorn
 
 from psfa.settings import get_settings
 from service.app import create_app
+from service.auth import bootstrap_dev_keys
+from service.registry.db import Registry
+
+log = logging.getLogger("service")
 
 
-def main() -> None:
+def start_worker(concurrency: int) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "worker", "--queues", "cpu,train", "--concurrency", str(concurrency),
+           "--name", "psfa-embedded@%h"]
+    return subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True)
+
+
+def stop_worker(proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    if proc.poll() is not None:
+        return
+    log.info("stopping the worker (pid %d)", proc.pid)
+    proc.send_signal(signal.SIGTERM)  # warm shutdown: the running task finishes or is requeued on restart
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m service", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--no-worker", action="store_true", help="do not start the embedded worker")
+    args = parser.parse_args(argv)
     settings = get_settings()
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=settings.log_level.lower())
+    registry = Registry(settings.resolved_database_url)
+    registry.upgrade()
+    keys = bootstrap_dev_keys(registry, settings)
+    registry.dispose()
+    if keys:
+        # shown exactly once: only their hashes are stored
+        sys.stdout.write(
+            "\n  PSFA development keys (shown once, store them now):\n"
+            f"    admin: {keys['admin']}\n    demo:  {keys['demo']}\n"
+            f"  API:       http://{settings.host}:{settings.port}/v1   (docs: /docs)\n"
+            f"  Dashboard: http://{settings.host}:{settings.port}/dashboard\n\n")
+        sys.stdout.flush()
+    worker = None if args.no_worker or not settings.embedded_worker else start_worker(settings.worker_concurrency)
+    try:
+        uvicorn.run(create_app(settings, migrate=False), host=settings.host, port=settings.port,
+                    log_level=settings.log_level.lower())
+    finally:
+        if worker is not None:
+            stop_worker(worker)
 
 
 if __name__ == "__main__":

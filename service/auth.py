@@ -1,0 +1,189 @@
+"""Authentication: API keys (``Authorization: Bearer psfa_...`` or ``X-API-Key``) and the dashboard's
+signed session cookie ``psfa_session``.
+
+Keys are stored as SHA-256 hashes. A session cookie (itsdangerous, signed with ``settings.secret_key``)
+holds the key id and a CSRF token; unsafe methods authenticated by the cookie need the header
+``X-CSRF-Token`` equal to that token. Every route takes a :class:`Principal` and scopes its queries by
+``principal.tenant_id``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import hmac
+import secrets
+from dataclasses import dataclass, field
+
+from fastapi import Depends, Request, Response
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+from itsdangerous import BadSignature, URLSafeTimedSerializer
+from sqlalchemy import select
+
+from psfa.settings import Environment, Settings
+from service.problems import Problem
+from service.registry.db import Registry
+from service.registry.ids import new_id
+from service.registry.models import ApiKey, Tenant, utcnow
+
+KEY_PREFIX = "psfa_"
+SESSION_COOKIE = "psfa_session"
+CSRF_HEADER = "X-CSRF-Token"
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+DEFAULT_SCOPES = ("read", "write")
+ADMIN_SCOPES = ("read", "write", "admin")
+_LAST_USED_EVERY = dt.timedelta(minutes=1)
+
+_bearer = HTTPBearer(auto_error=False, description="An API key `psfa_...`")
+_api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="An API key `psfa_...`")
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling. ``is_admin`` keys may read across tenants (the dashboard)."""
+
+    tenant_id: str
+    key_id: str
+    scopes: tuple[str, ...]
+    is_admin: bool
+    via: str = field(default="key", compare=False)
+    """``key`` (header) or ``session`` (cookie)."""
+
+    def has(self, scope: str) -> bool:
+        return self.is_admin or scope in self.scopes
+
+
+def hash_key(secret: str) -> str:
+    return hashlib.sha256(secret.encode()).hexdigest()
+
+
+def generate_key() -> str:
+    return KEY_PREFIX + secrets.token_urlsafe(30)
+
+
+def create_key(registry: Registry, tenant_id: str, name: str = "", is_admin: bool = False,
+               scopes: tuple[str, ...] | None = None) -> tuple[str, ApiKey]:
+    """Create an API key for an existing tenant. Returns the secret (shown once) and the row."""
+    secret = generate_key()
+    row = ApiKey(id=new_id("key"), tenant_id=tenant_id, name=name, key_hash=hash_key(secret),
+                 prefix=secret[:12], scopes=list(scopes or (ADMIN_SCOPES if is_admin else DEFAULT_SCOPES)),
+                 is_admin=is_admin)
+    with registry.session() as s:
+        s.add(row)
+    return secret, row
+
+
+def create_tenant(registry: Registry, name: str, tenant_id: str | None = None) -> Tenant:
+    row = Tenant(id=tenant_id or new_id("ten"), name=name)
+    with registry.session() as s:
+        s.add(row)
+    return row
+
+
+def bootstrap_dev_keys(registry: Registry, settings: Settings) -> dict[str, str] | None:
+    """On the first start in development: an ``admin`` tenant with an admin key and a ``demo`` tenant
+    with a normal key. Returns ``{"admin": secret, "demo": secret}`` once, None when keys exist."""
+    if settings.env is not Environment.development or not settings.bootstrap_dev_keys:
+        return None
+    with registry.session() as s:
+        if s.scalar(select(ApiKey.id).limit(1)) is not None:
+            return None
+    create_tenant(registry, "Administrators", "admin")
+    create_tenant(registry, "Demo", "demo")
+    admin, _ = create_key(registry, "admin", "bootstrap admin", is_admin=True)
+    demo, _ = create_key(registry, "demo", "bootstrap demo")
+    return {"admin": admin, "demo": demo}
+
+
+def lookup_key(registry: Registry, secret: str) -> ApiKey | None:
+    """The live key row for a secret, or None."""
+    if not secret.startswith(KEY_PREFIX) or len(secret) > 200:
+        return None
+    with registry.session() as s:
+        row = s.scalar(select(ApiKey).where(ApiKey.key_hash == hash_key(secret), ApiKey.revoked_at.is_(None)))
+        if row is not None and (row.last_used_at is None or utcnow() - row.last_used_at > _LAST_USED_EVERY):
+            row.last_used_at = utcnow()
+        return row
+
+
+def _principal(row: ApiKey, via: str) -> Principal:
+    return Principal(row.tenant_id, row.id, tuple(row.scopes or ()), bool(row.is_admin), via)
+
+
+def _serializer(settings: Settings) -> URLSafeTimedSerializer:
+    return URLSafeTimedSerializer(settings.secret_key, salt="psfa-session")
+
+
+def issue_session(response: Response, key: ApiKey | Principal, settings: Settings) -> str:
+    """Set the ``psfa_session`` cookie for a validated key; returns the CSRF token it holds."""
+    key_id = key.key_id if isinstance(key, Principal) else key.id
+    csrf = secrets.token_urlsafe(24)
+    value = _serializer(settings).dumps({"kid": key_id, "csrf": csrf})
+    response.set_cookie(SESSION_COOKIE, value, max_age=settings.session_max_age_s, httponly=True,
+                        samesite="lax", secure=settings.env is Environment.production, path="/")
+    return csrf
+
+
+def clear_session(response: Response) -> None:
+    response.delete_cookie(SESSION_COOKIE, path="/")
+
+
+def read_session(value: str, settings: Settings) -> dict | None:
+    """The cookie payload ``{"kid", "csrf"}`` if the signature is good and it has not expired."""
+    try:
+        data = _serializer(settings).loads(value, max_age=settings.session_max_age_s)
+    except BadSignature:
+        return None
+    return data if isinstance(data, dict) and {"kid", "csrf"} <= data.keys() else None
+
+
+def _unauthorized(detail: str) -> Problem:
+    return Problem("unauthorized", detail, headers={"WWW-Authenticate": 'Bearer realm="psfa"'})
+
+
+def authenticate(
+    request: Request,
+    bearer: HTTPAuthorizationCredentials | None = Depends(_bearer),
+    api_key: str | None = Depends(_api_key_header),
+) -> Principal:
+    """The FastAPI dependency every /v1 route uses: API key header first, then the session cookie."""
+    registry: Registry = request.app.state.registry
+    settings: Settings = request.app.state.settings
+    secret = (bearer.credentials if bearer else None) or api_key
+    if secret:
+        row = lookup_key(registry, secret.strip())
+        if row is None:
+            raise _unauthorized("the API key is not valid")
+        return _principal(row, "key")
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if cookie:
+        data = read_session(cookie, settings)
+        if data is None:
+            raise _unauthorized("the session expired; sign in again")
+        with registry.session() as s:
+            row = s.scalar(select(ApiKey).where(ApiKey.id == data["kid"], ApiKey.revoked_at.is_(None)))
+        if row is None:
+            raise _unauthorized("the session's key was revoked")
+        if request.method not in SAFE_METHODS:
+            sent = request.headers.get(CSRF_HEADER, "")
+            if not sent or not hmac.compare_digest(sent, str(data["csrf"])):
+                raise Problem("csrf-failed", f"send the session's CSRF token in {CSRF_HEADER}")
+        return _principal(row, "session")
+    raise _unauthorized("send an API key: Authorization: Bearer psfa_... or X-API-Key")
+
+
+def require(scope: str):
+    """A dependency that demands a scope (``read``, ``write``, ``admin``)."""
+
+    async def _dep(principal: Principal = Depends(authenticate)) -> Principal:
+        if not principal.has(scope):
+            raise Problem("forbidden", f"this key lacks the {scope!r} scope")
+        return principal
+
+    return _dep
+
+
+def require_admin(principal: Principal = Depends(authenticate)) -> Principal:
+    if not principal.is_admin:
+        raise Problem("forbidden", "admin keys only")
+    return principal

@@ -1,0 +1,209 @@
+"""``POST /v1/animations``: speech (an audio file, or text spoken by espeak-ng) -> an ``animate`` job."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import time
+from typing import Any
+
+from fastapi import APIRouter, Depends, Request, Response
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+
+from psfa.errors import InputMediaError
+from psfa.settings import Settings
+from service import idempotency
+from service.auth import Principal, require
+from service.deps import get_celery, get_registry, get_settings, get_storage
+from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.media import check_audio
+from service.problems import Problem
+from service.registry.ids import new_id
+from service.registry.models import Artifact, Job, StyleVersion, Subject
+from service.routes.common import render_job, scoped_get
+from service.schemas.animations import AnimationTextRequest, OutputFormat
+from service.schemas.common import PROBLEM_RESPONSES
+from service.schemas.jobs import JobEnvelope
+from service.uploads import content_type_for, extension_for, spool
+from service.webhooks import check_webhook_url
+
+router = APIRouter(prefix="/v1/animations", tags=["animations"], responses=PROBLEM_RESPONSES)
+
+_FORMATS = set(OutputFormat.__args__)  # type: ignore[attr-defined]
+_PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait=(\d+(?:\.\d+)?)")
+
+_MULTIPART_SCHEMA = {
+    "type": "object", "required": ["audio"],
+    "properties": {
+        "audio": {"type": "string", "format": "binary", "description": "Speech: WAV, FLAC, MP3, OGG, M4A ..."},
+        "subject_id": {"type": "string"}, "style_version_id": {"type": "string"},
+        "outputs": {"type": "string", "description": "Comma-separated: npz, obj, ply, glb, mp4", "default": "npz"},
+        "webhook": {"type": "string", "format": "uri"},
+    },
+}
+
+
+def prefer_wait(header: str | None, settings: Settings) -> float:
+    """Seconds from ``Prefer: wait=N`` (capped by settings.prefer_wait_max_s), 0 when absent."""
+    if not header:
+        return 0.0
+    m = _PREFER_WAIT.search(header)
+    return min(float(m.group(1)), settings.prefer_wait_max_s) if m else 0.0
+
+
+def _resolve_style(registry, principal: Principal, subject_id: str | None,
+                   style_version_id: str | None) -> StyleVersion:
+    with registry.session() as s:
+        if style_version_id:
+            return scoped_get(s, StyleVersion, style_version_id, principal, "style version")
+        subject = scoped_get(s, Subject, subject_id or "", principal, "subject")
+        if not subject.current_style_version_id:
+            raise Problem("subject-not-ready", f"subject {subject.id} is {subject.status}; it has no style yet")
+        return s.get(StyleVersion, subject.current_style_version_id)
+
+
+def _outputs(raw: Any) -> list[str]:
+    items = raw if isinstance(raw, list) else [p for part in (raw or "npz").split(",") if (p := part.strip())]
+    bad = [o for o in items if o not in _FORMATS]
+    if bad or not items:
+        raise Problem("validation-error", f"outputs must be among {sorted(_FORMATS)}; got {bad or items}")
+    return list(dict.fromkeys(items))
+
+
+@router.post("", operation_id="createAnimation", status_code=202, response_model=JobEnvelope,
+             responses={200: {"model": JobEnvelope, "description": "Finished within `Prefer: wait`"},
+                        413: PROBLEM_RESPONSES[422] | {"description": "Upload too large"},
+                        415: PROBLEM_RESPONSES[422] | {"description": "Not audio"},
+                        409: PROBLEM_RESPONSES[422] | {"description": "Subject not ready"}},
+             openapi_extra={
+                 "parameters": [
+                     {"name": "Idempotency-Key", "in": "header", "required": False, "schema": {"type": "string"}},
+                     {"name": "Prefer", "in": "header", "required": False, "schema": {"type": "string"},
+                      "description": "`wait=N`: answer 200 with the finished job if it is done within N s"}],
+                 "requestBody": {"required": True, "content": {
+                     "multipart/form-data": {"schema": _MULTIPART_SCHEMA},
+                     "application/json": {"schema": AnimationTextRequest.model_json_schema(
+                         ref_template="#/components/schemas/{model}")}}}})
+async def create_animation(request: Request, response: Response, principal: Principal = Depends(require("write")),
+                           registry=Depends(get_registry), storage=Depends(get_storage),
+                           settings: Settings = Depends(get_settings), celery=Depends(get_celery)) -> Any:
+    """Animate speech in a subject's style: multipart with an ``audio`` file, or JSON ``{"text": ...}``
+    (spoken by espeak-ng). Outputs: ``npz``, ``obj``, ``ply``, ``glb``, ``mp4``. Returns 202 with the job,
+    or 200 with the finished job when ``Prefer: wait=N`` and it finishes in time."""
+    key = idempotency.check_key(request.headers.get("Idempotency-Key"))
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    op = "createAnimation"
+    if ctype == "application/json":
+        try:
+            body = await request.json()
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise Problem("malformed-json", "the request body is not valid JSON") from None
+        try:
+            req = AnimationTextRequest.model_validate(body)
+        except ValidationError as e:
+            raise Problem("validation-error", "; ".join(f"{'.'.join(map(str, x['loc']))}: {x['msg']}"
+                                                         for x in e.errors())[:2000]) from None
+        webhook = check_webhook_url(str(req.webhook), settings) if req.webhook else None
+        fp = idempotency.fingerprint(op, body)
+        replay = await run_in_threadpool(idempotency.lookup, registry, principal.tenant_id, key, op, fp)
+        if replay:
+            return await _replay_job(registry, principal, replay.resource_id)
+        style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
+        job = Job(id=new_id("job"), tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
+                  subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
+                  webhook_url=webhook,
+                  input={"source": "text", "text": req.text, "voice": req.voice, "subject_id": style.subject_id,
+                         "style_version_id": style.id, "outputs": list(dict.fromkeys(req.outputs))})
+        await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
+    elif ctype == "multipart/form-data":
+        try:
+            form = await request.form(max_files=1, max_fields=20)
+        except Exception as e:  # starlette raises MultiPartException / HTTPException for bad bodies
+            raise Problem("bad-request", f"the multipart body cannot be parsed: {e}") from None
+        audio = form.get("audio")
+        if not isinstance(audio, UploadFile):
+            raise Problem("missing-file", "send the speech as a multipart file field named 'audio'")
+        fields = {k: form.get(k) for k in ("subject_id", "style_version_id", "outputs", "webhook")}
+        if any(v is not None and not isinstance(v, str) for v in fields.values()):
+            raise Problem("validation-error", "subject_id, style_version_id, outputs and webhook are text fields")
+        if not fields["subject_id"] and not fields["style_version_id"]:
+            raise Problem("validation-error", "give subject_id or style_version_id")
+        outputs = _outputs(fields["outputs"])
+        webhook = check_webhook_url(fields["webhook"], settings) if fields["webhook"] else None
+        job = await run_in_threadpool(_create_from_upload, audio, fields, outputs, webhook, principal, registry,
+                                      storage, settings, key, op)
+        if isinstance(job, JobEnvelope):
+            return job
+    else:
+        raise Problem("unsupported-media-type", "send multipart/form-data (an audio file) or application/json (text)")
+    await run_in_threadpool(enqueue, celery, job)
+    wait = prefer_wait(request.headers.get("Prefer"), settings)
+    deadline = time.monotonic() + wait
+    envelope = await _replay_job(registry, principal, job.id)
+    while wait and envelope.status in ("queued", "running") and time.monotonic() < deadline:
+        await asyncio.sleep(0.05)
+        envelope = await _replay_job(registry, principal, job.id)
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    if wait:
+        response.headers["Preference-Applied"] = f"wait={wait:g}"
+    if envelope.status not in ("queued", "running"):
+        response.status_code = 200
+    return envelope
+
+
+def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], webhook: str | None,
+                        principal: Principal, registry, storage, settings: Settings, key: str | None, op: str):
+    with spool(audio.file, settings) as up:
+        fp = idempotency.fingerprint(op, [up.sha256, fields["subject_id"], fields["style_version_id"], outputs,
+                                          webhook])
+        replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
+        if replay:
+            with registry.session() as s:
+                return render_job(s, scoped_get(s, Job, replay.resource_id, principal, "job"))
+        style = _resolve_style(registry, principal, fields["subject_id"], fields["style_version_id"])
+        try:
+            info = check_audio(up.path, settings.animate_max_seconds)
+        except InputMediaError as e:
+            raise Problem(e.code, str(e)) from None
+        job_id, artifact_id = new_id("job"), new_id("art")
+        ext = extension_for(info.format)
+        skey = f"tenants/{principal.tenant_id}/jobs/{job_id}/input/{artifact_id}{ext}"
+        stored = storage.put_file(skey, up.path)
+    artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
+                        filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
+                        sha256=stored.sha256, storage_key=skey, meta=info.to_json())
+    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
+              subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
+              webhook_url=webhook,
+              input={"source": "audio", "audio_artifact_id": artifact_id, "subject_id": style.subject_id,
+                     "style_version_id": style.id, "outputs": outputs, "duration_s": round(info.duration_s, 3)})
+    try:
+        _store_job(registry, job, artifact, principal, key, op, fp)
+    except Exception as e:
+        storage.delete_prefix(f"tenants/{principal.tenant_id}/jobs/{job_id}")
+        if idempotency.is_conflict(e):
+            replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
+            if replay:
+                with registry.session() as s:
+                    return render_job(s, scoped_get(s, Job, replay.resource_id, principal, "job"))
+        raise
+    return job
+
+
+def _store_job(registry, job: Job, artifact: Artifact | None, principal: Principal, key, op, fp) -> None:
+    with registry.session() as s:
+        s.add(job)
+        if artifact is not None:
+            s.add(artifact)
+        idempotency.record(s, principal.tenant_id, key, op, fp, "job", job.id, 202)
+
+
+async def _replay_job(registry, principal: Principal, job_id: str) -> JobEnvelope:
+    def _get() -> JobEnvelope:
+        with registry.session() as s:
+            return render_job(s, scoped_get(s, Job, job_id, principal, "job"))
+
+    return await run_in_threadpool(_get)

@@ -1,0 +1,82 @@
+"""``/v1/jobs``: list (filters, cursor pagination), show, cancel, logs."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Query
+from sqlalchemy import select
+
+from service.auth import Principal, require
+from service.deps import get_registry
+from service.problems import Problem
+from service.registry.jobs import request_cancel
+from service.registry.models import TERMINAL, Job, JobLog
+from service.routes.common import render_job, scoped_get
+from service.schemas.common import PROBLEM_RESPONSES
+from service.schemas.jobs import JobEnvelope, JobList, JobLogs, JobStatusName, LogEntry
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], responses=PROBLEM_RESPONSES)
+
+
+@router.get("", operation_id="listJobs", response_model=JobList)
+def list_jobs(
+    principal: Principal = Depends(require("read")), registry=Depends(get_registry),
+    status: Annotated[JobStatusName | None, Query()] = None,
+    kind: Annotated[Literal["enroll", "animate"] | None, Query()] = None,
+    subject_id: Annotated[str | None, Query(max_length=40)] = None,
+    tenant_id: Annotated[str | None, Query(max_length=40, description="Admin keys only: one tenant")] = None,
+    cursor: Annotated[str | None, Query(max_length=40, description="`next_cursor` of the previous page")] = None,
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+) -> JobList:
+    """Jobs newest first. Admin keys see every tenant (or one with ``tenant_id``); other keys their own."""
+    with registry.session() as s:
+        q = select(Job).order_by(Job.id.desc())
+        if not principal.is_admin:
+            q = q.where(Job.tenant_id == principal.tenant_id)
+        elif tenant_id:
+            q = q.where(Job.tenant_id == tenant_id)
+        if status:
+            q = q.where(Job.status == status)
+        if kind:
+            q = q.where(Job.kind == kind)
+        if subject_id:
+            q = q.where(Job.subject_id == subject_id)
+        if cursor:
+            q = q.where(Job.id < cursor)
+        rows = list(s.scalars(q.limit(limit + 1)))
+        more = len(rows) > limit
+        rows = rows[:limit]
+        return JobList(items=[render_job(s, j) for j in rows], next_cursor=rows[-1].id if more else None)
+
+
+@router.get("/{job_id}", operation_id="getJob", response_model=JobEnvelope)
+def get_job(job_id: str, principal: Principal = Depends(require("read")), registry=Depends(get_registry)) -> JobEnvelope:
+    """The job envelope with ``progress{stage, percent}``, output (artifact URLs) or error (problem)."""
+    with registry.session() as s:
+        return render_job(s, scoped_get(s, Job, job_id, principal, "job"))
+
+
+@router.post("/{job_id}/cancel", operation_id="cancelJob", response_model=JobEnvelope, status_code=202,
+             responses={409: PROBLEM_RESPONSES[422] | {"description": "Already finished"}})
+def cancel_job(job_id: str, principal: Principal = Depends(require("write")),
+               registry=Depends(get_registry)) -> JobEnvelope:
+    """Cancel: a queued job at once, a running job at its next stage or progress check. Idempotent for
+    jobs already canceled; 409 for jobs that succeeded or failed."""
+    with registry.session() as s:
+        job = scoped_get(s, Job, job_id, principal, "job")
+        if job.status in TERMINAL and job.status != "canceled":
+            raise Problem("job-not-cancelable", f"job {job_id} already {job.status}")
+    request_cancel(registry, job_id)
+    with registry.session() as s:
+        return render_job(s, s.get(Job, job_id))
+
+
+@router.get("/{job_id}/logs", operation_id="getJobLogs", response_model=JobLogs)
+def job_logs(job_id: str, principal: Principal = Depends(require("read")), registry=Depends(get_registry),
+             limit: Annotated[int, Query(ge=1, le=5000)] = 1000) -> JobLogs:
+    """All log lines of a job (attempts, stages, warnings, the final error)."""
+    with registry.session() as s:
+        scoped_get(s, Job, job_id, principal, "job")
+        rows = s.scalars(select(JobLog).where(JobLog.job_id == job_id).order_by(JobLog.id).limit(limit))
+        return JobLogs(job_id=job_id, items=[LogEntry(ts=r.ts, level=r.level, message=r.message) for r in rows])

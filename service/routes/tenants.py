@@ -1,0 +1,130 @@
+"""Admin: tenants and API keys; the webhook secret of the caller's tenant."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Header
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+
+from service import idempotency
+from service.auth import Principal, create_key, create_tenant, require, require_admin
+from service.deps import get_registry, get_settings
+from service.problems import Problem
+from service.registry.models import ApiKey, Tenant, utcnow
+from service.schemas.common import PROBLEM_RESPONSES
+from service.webhooks import tenant_secret
+
+router = APIRouter(prefix="/v1", tags=["admin"], responses=PROBLEM_RESPONSES)
+
+
+class TenantIn(BaseModel):
+    name: str = Field(min_length=1, max_length=200)
+
+
+class TenantOut(BaseModel):
+    id: str
+    name: str
+    created_at: dt.datetime
+
+
+class KeyIn(BaseModel):
+    name: str = Field(default="", max_length=200)
+    admin: bool = False
+
+
+class KeyOut(BaseModel):
+    id: str
+    tenant_id: str
+    name: str
+    prefix: str
+    scopes: list[str]
+    is_admin: bool
+    created_at: dt.datetime
+    revoked_at: dt.datetime | None = None
+    last_used_at: dt.datetime | None = None
+
+
+class KeyCreated(KeyOut):
+    secret: str = Field(description="The API key itself; shown only in this response")
+
+
+class TenantCreated(BaseModel):
+    tenant: TenantOut
+    key: KeyCreated
+
+
+class WebhookSecret(BaseModel):
+    secret: str
+    signature_header: str = "PSFA-Signature"
+    scheme: str = "t=<unix seconds>,v1=hex(HMAC-SHA256(secret, '<PSFA-Webhook-Id>.<t>.<body>'))"
+
+
+def _key_out(row: ApiKey, cls=KeyOut, **extra):
+    return cls(id=row.id, tenant_id=row.tenant_id, name=row.name, prefix=row.prefix, scopes=list(row.scopes),
+               is_admin=row.is_admin, created_at=row.created_at, revoked_at=row.revoked_at,
+               last_used_at=row.last_used_at, **extra)
+
+
+@router.post("/tenants", operation_id="createTenant", status_code=201, response_model=TenantCreated)
+def create_tenant_route(body: TenantIn, principal: Principal = Depends(require_admin), registry=Depends(get_registry),
+                        idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None
+                        ) -> TenantCreated:
+    """Create a tenant and its first API key (admin)."""
+    key = idempotency.check_key(idempotency_key)
+    fp = idempotency.fingerprint("createTenant", body.model_dump())
+    if idempotency.lookup(registry, principal.tenant_id, key, "createTenant", fp):
+        raise Problem("conflict", "this tenant was already created with this Idempotency-Key; "
+                                  "its key secret is shown only once")
+    tenant = create_tenant(registry, body.name)
+    secret, row = create_key(registry, tenant.id, "first key")
+    with registry.session() as s:
+        idempotency.record(s, principal.tenant_id, key, "createTenant", fp, "tenant", tenant.id, 201)
+    return TenantCreated(tenant=TenantOut(id=tenant.id, name=tenant.name, created_at=tenant.created_at),
+                         key=_key_out(row, KeyCreated, secret=secret))
+
+
+@router.get("/tenants", operation_id="listTenants", response_model=list[TenantOut])
+def list_tenants(principal: Principal = Depends(require_admin), registry=Depends(get_registry)) -> list[TenantOut]:
+    with registry.session() as s:
+        return [TenantOut(id=t.id, name=t.name, created_at=t.created_at)
+                for t in s.scalars(select(Tenant).order_by(Tenant.id))]
+
+
+@router.post("/tenants/{tenant_id}/keys", operation_id="createApiKey", status_code=201, response_model=KeyCreated)
+def create_key_route(tenant_id: str, body: KeyIn, principal: Principal = Depends(require_admin),
+                     registry=Depends(get_registry)) -> KeyCreated:
+    """Create another API key for a tenant (admin)."""
+    with registry.session() as s:
+        if s.get(Tenant, tenant_id[:40]) is None:
+            raise Problem("not-found", f"no tenant {tenant_id!r}")
+    secret, row = create_key(registry, tenant_id, body.name, is_admin=body.admin)
+    return _key_out(row, KeyCreated, secret=secret)
+
+
+@router.get("/keys", operation_id="listApiKeys", response_model=list[KeyOut])
+def list_keys(principal: Principal = Depends(require("read")), registry=Depends(get_registry)) -> list[KeyOut]:
+    """Keys of the caller's tenant (admins: all), without secrets."""
+    with registry.session() as s:
+        q = select(ApiKey).order_by(ApiKey.id)
+        if not principal.is_admin:
+            q = q.where(ApiKey.tenant_id == principal.tenant_id)
+        return [_key_out(r) for r in s.scalars(q)]
+
+
+@router.post("/keys/{key_id}/revoke", operation_id="revokeApiKey", response_model=KeyOut)
+def revoke_key(key_id: str, principal: Principal = Depends(require("write")), registry=Depends(get_registry)) -> KeyOut:
+    with registry.session() as s:
+        row = s.get(ApiKey, key_id[:40])
+        if row is None or (not principal.is_admin and row.tenant_id != principal.tenant_id):
+            raise Problem("not-found", f"no key {key_id!r}")
+        row.revoked_at = row.revoked_at or utcnow()
+        return _key_out(row)
+
+
+@router.get("/webhooks/secret", operation_id="getWebhookSecret", response_model=WebhookSecret)
+def webhook_secret(principal: Principal = Depends(require("read")), settings=Depends(get_settings)) -> WebhookSecret:
+    """The secret that signs this tenant's webhooks."""
+    return WebhookSecret(secret=tenant_secret(settings, principal.tenant_id))

@@ -1,0 +1,81 @@
+"""The animate job: speech (uploaded audio or espeak-ng text) -> animation in a style -> the requested
+exports (npz / obj / ply / glb) and MP4, registered as artifacts together with the job's success."""
+
+from __future__ import annotations
+
+import logging
+
+from service.registry.ids import new_id
+from service.registry.models import Artifact, StyleVersion
+from service.uploads import content_type_for
+from worker.runtime import JobCanceled, JobRun
+
+log = logging.getLogger(__name__)
+
+PREPARE = (0.0, 10.0)
+INFER = (10.0, 40.0)
+EXPORT = (40.0, 100.0)
+
+
+def run_animate(run: JobRun) -> None:
+    from psfa.audio.decode import load_audio
+    from psfa.inference import pipeline
+
+    ctx, job = run.ctx, run.job
+    assert job is not None
+    inp = job.input
+    work = run.work_dir()
+    with run.stage("prepare", *PREPARE):
+        with ctx.registry.session() as s:
+            style = s.get(StyleVersion, inp["style_version_id"])
+            audio_art = s.get(Artifact, inp["audio_artifact_id"]) if inp.get("source") == "audio" else None
+        if style is None:
+            raise JobCanceled(job.id)  # its subject was deleted
+        checkpoint = ctx.checkpoint_dir(style.id, style.checkpoint_key)
+        if inp.get("source") == "text":
+            from worker.tts import synthesize
+
+            audio = synthesize(inp["text"], voice=inp.get("voice", "en-us"))
+        else:
+            local = work / ("input" + audio_art.filename[audio_art.filename.rfind("."):])
+            ctx.storage.download_to(audio_art.storage_key, local)
+            audio = load_audio(local)
+    with run.stage("animate", *INFER):
+        anim = pipeline.animate(audio, checkpoint, style.code, progress=run.progress)
+    artifacts: list[Artifact] = []
+    outputs = list(inp.get("outputs") or ["npz"])
+    with run.stage("export", *EXPORT):
+        prefix = f"tenants/{job.tenant_id}/jobs/{job.id}/outputs"
+        ctx.storage.delete_prefix(prefix)  # leftovers of a crashed attempt are never registered
+        for i, fmt in enumerate(outputs):
+            run.progress(fmt, i / len(outputs))
+            artifacts.append(_export(run, anim, fmt, work, prefix, i, len(outputs)))
+    output = {"frames": int(anim.num_frames), "fps": float(anim.fps), "duration_s": round(anim.duration, 3),
+              "audio_seconds": round(len(audio) / 16000.0, 3), "style_version_id": style.id,
+              "subject_id": style.subject_id,
+              "artifacts": [{"id": a.id, "format": a.meta["format"], "url": f"/v1/artifacts/{a.id}",
+                             "size": a.size, "content_type": a.content_type} for a in artifacts]}
+    run.succeed(output, artifacts)
+
+
+def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: int) -> Artifact:
+    from psfa.export import FORMATS, write
+
+    ctx, job = run.ctx, run.job
+    if fmt == "mp4":
+        from psfa.render import render_mp4
+
+        path = work / "animation.mp4"
+        render_mp4(anim, path, mode="shaded", size=512,
+                   progress=lambda _s, f: run.progress("mp4", (index + f) / total))
+    else:
+        path = work / f"animation{FORMATS[fmt]}"
+        path = write(anim, fmt, path)[0]
+    art_id = new_id("art")
+    ext = path.suffix
+    key = f"{prefix}/{art_id}{ext}"
+    stored = ctx.storage.put_file(key, path)
+    return Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=None, job_id=job.id, kind=fmt,
+                    filename=f"animation-{job.id}{'-' + fmt if fmt in ('obj', 'ply') else ''}{ext}",
+                    content_type="video/mp4" if fmt == "mp4" else content_type_for(ext), size=stored.size,
+                    sha256=stored.sha256, storage_key=key, meta={"format": fmt, "frames": int(anim.num_frames)})

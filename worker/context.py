@@ -1,0 +1,66 @@
+"""Per-process worker resources: registry, storage, and caches (checkpoints, loaded models).
+
+Created lazily in each worker process (after the prefork fork, so no connection is shared between
+processes) and kept on the Celery app instance, keyed by pid.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from celery import Celery
+
+from psfa.settings import Settings
+from service.registry.db import Registry
+from service.storage import Storage, open_storage
+
+
+@dataclass
+class WorkerContext:
+    settings: Settings
+    registry: Registry
+    storage: Storage
+    checkpoints: dict[str, Path] = field(default_factory=dict)
+    models: "OrderedDict[str, Any]" = field(default_factory=OrderedDict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @property
+    def work_root(self) -> Path:
+        return self.settings.data_dir / "work"
+
+    def checkpoint_dir(self, style_version_id: str, key: str) -> Path:
+        """A local copy of a style version's checkpoint folder, fetched once per process."""
+        with self.lock:
+            if style_version_id not in self.checkpoints:
+                target = self.settings.data_dir / "cache" / "checkpoints" / style_version_id
+                self.checkpoints[style_version_id] = self.storage.fetch_dir(key, target)
+            return self.checkpoints[style_version_id]
+
+    def cached_model(self, key: str, load, capacity: int = 4) -> Any:
+        """``load()`` once per process per key (LRU of ``capacity`` models)."""
+        with self.lock:
+            if key in self.models:
+                self.models.move_to_end(key)
+                return self.models[key]
+        model = load()
+        with self.lock:
+            self.models[key] = model
+            while len(self.models) > capacity:
+                self.models.popitem(last=False)
+        return model
+
+
+def get_context(app: Celery) -> WorkerContext:
+    contexts: dict[int, WorkerContext] = app.__dict__.setdefault("_psfa_contexts", {})
+    pid = os.getpid()
+    if pid not in contexts:
+        settings: Settings = app.psfa_settings
+        contexts.clear()  # a forked child drops its parent's (shared-connection) context
+        contexts[pid] = WorkerContext(settings, Registry(settings.resolved_database_url),
+                                      open_storage(settings.resolved_storage_url))
+    return contexts[pid]

@@ -1,0 +1,138 @@
+"""The enroll job: validate the upload -> track -> train -> extract style -> register the style version
+-> render a preview MP4 of the new style speaking a fixed reference sentence."""
+
+from __future__ import annotations
+
+import logging
+
+from sqlalchemy import func, select
+
+from service.media import check_video
+from service.problems import problem_body
+from service.registry.ids import new_id
+from service.registry.models import Artifact, Job, Recording, StyleVersion, Subject, SubjectStatus
+from worker.context import WorkerContext
+from worker.runtime import JobCanceled, JobRun
+
+log = logging.getLogger(__name__)
+
+# percent windows of the stages (psfa reports track / prepare / train / style inside PIPELINE)
+VALIDATE = (0.0, 3.0)
+PIPELINE = (3.0, 85.0)
+REGISTER = (85.0, 88.0)
+PREVIEW = (88.0, 100.0)
+
+
+def style_version_id(job_id: str) -> str:
+    """Deterministic per job, so a rerun of the same job registers the same version (idempotent)."""
+    return "sty_" + job_id.split("_", 1)[1]
+
+
+def run_enroll(run: JobRun) -> None:
+    from psfa.inference import pipeline
+
+    ctx, job = run.ctx, run.job
+    assert job is not None
+    inp = job.input
+    with ctx.registry.session() as s:
+        video = s.get(Artifact, inp["video_artifact_id"])
+        if video is None or s.get(Subject, inp["subject_id"]) is None:
+            raise JobCanceled(job.id)  # the subject was deleted meanwhile
+    work = run.work_dir()
+    with run.stage("validate", *VALIDATE):
+        local = work / ("input" + (video.filename[video.filename.rfind("."):] if "." in video.filename else ""))
+        ctx.storage.download_to(video.storage_key, local)
+        check_video(local, ctx.settings.enroll_min_seconds, ctx.settings.enroll_max_seconds)
+    with run.stage("track", *PIPELINE):
+        result = pipeline.enroll(local, work / "enroll", preset=inp.get("preset", "fast"),
+                                 transcript=inp.get("transcript") or None, progress=run.progress,
+                                 base_model=ctx.settings.base_model_dir, aux_corpora=tuple(ctx.settings.aux_corpora))
+    sv_id = style_version_id(job.id)
+    with run.stage("register", *REGISTER):
+        ck_key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/styles/{sv_id}/checkpoint"
+        ctx.storage.delete_prefix(ck_key)  # a crashed earlier attempt may have left a partial upload
+        ctx.storage.put_dir(ck_key, result.checkpoint_dir)
+        version = _register(ctx, job, sv_id, ck_key, result)
+        run.log(f"registered style version {version} ({sv_id}), code of {len(result.style_code)} values")
+    preview_id, preview_error = None, None
+    with run.stage("preview", *PREVIEW):
+        try:
+            preview_id = _preview(run, sv_id, result)
+        except JobCanceled:
+            raise
+        except Exception as e:  # noqa: BLE001 - a preview failure must not lose a trained style
+            preview_error = f"{type(e).__name__}: {e}"
+            run.log(f"preview not rendered: {preview_error}", "warning")
+    with ctx.registry.session() as s:
+        subject = s.get(Subject, job.subject_id)
+        if subject is None:
+            raise JobCanceled(job.id)
+        subject.status = SubjectStatus.ready.value
+        subject.quality = dict(result.quality)
+        subject.error = None
+        subject.current_style_version_id = sv_id
+    output = {"subject_id": job.subject_id, "style_version_id": sv_id, "version": version,
+              "metrics": result.metrics, "quality": result.quality, "preview_artifact_id": preview_id,
+              "preview_url": f"/v1/artifacts/{preview_id}" if preview_id else None, "artifacts": []}
+    if preview_error:
+        output["preview_error"] = preview_error
+    run.succeed(output)
+
+
+def _register(ctx: WorkerContext, job: Job, sv_id: str, ck_key: str, result) -> int:
+    with ctx.registry.session() as s:
+        existing = s.get(StyleVersion, sv_id)
+        if existing is not None:
+            existing.code, existing.metrics, existing.checkpoint_key = list(result.style_code), result.metrics, ck_key
+            return existing.version
+        latest = s.scalar(select(func.max(StyleVersion.version)).where(StyleVersion.subject_id == job.subject_id))
+        version = (latest or 0) + 1
+        s.add(StyleVersion(id=sv_id, tenant_id=job.tenant_id, subject_id=job.subject_id, version=version,
+                           code=list(result.style_code), checkpoint_key=ck_key, metrics=dict(result.metrics),
+                           preset=job.input.get("preset", "fast"), job_id=job.id))
+        rec = s.scalar(select(Recording).where(Recording.subject_id == job.subject_id).order_by(Recording.id))
+        if rec is not None:
+            rec.quality = dict(result.quality)
+        return version
+
+
+def _preview(run: JobRun, sv_id: str, result) -> str:
+    """Render the new style saying the reference sentence; store it as the subject's artifact."""
+    from psfa.inference import pipeline
+    from psfa.render import render_mp4
+
+    from worker.tts import REFERENCE_SENTENCE, synthesize
+
+    ctx, job = run.ctx, run.job
+    audio = synthesize(REFERENCE_SENTENCE)
+    anim = pipeline.animate(audio, result.checkpoint_dir, result.style_code)
+    run.progress("preview", 0.3)
+    path = run.work_dir_path() / "preview.mp4"
+    render_mp4(anim, path, mode="shaded", size=384,
+               progress=lambda _s, f: run.progress("preview", 0.3 + 0.6 * f))
+    art_id = new_id("art")
+    key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/previews/{art_id}.mp4"
+    stored = ctx.storage.put_file(key, path)
+    with ctx.registry.session() as s:
+        s.add(Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=job.subject_id, job_id=job.id,
+                       kind="preview-mp4", filename=f"preview-{sv_id}.mp4", content_type="video/mp4",
+                       size=stored.size, sha256=stored.sha256, storage_key=key,
+                       meta={"style_version_id": sv_id, "sentence": REFERENCE_SENTENCE, "frames": anim.num_frames}))
+        sv = s.get(StyleVersion, sv_id)
+        if sv is not None:
+            sv.preview_artifact_id = art_id
+    return art_id
+
+
+def on_enroll_finished(ctx: WorkerContext, job_id: str) -> None:
+    """A failed or canceled enrollment marks its subject failed (unless an earlier style exists)."""
+    with ctx.registry.session() as s:
+        job = s.get(Job, job_id)
+        if job is None or job.status not in ("failed", "canceled") or not job.subject_id:
+            return
+        subject = s.get(Subject, job.subject_id)
+        if subject is None:
+            return
+        if subject.current_style_version_id is None:
+            subject.status = SubjectStatus.failed.value
+        subject.error = job.error or problem_body("internal-error", "enrollment did not finish")
