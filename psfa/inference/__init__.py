@@ -1,0 +1,1 @@
+"""Inference: style codes, audio -> animation (whole or streaming), and the enroll / animate pipeline."""

@@ -1,0 +1,234 @@
+"""The method as a product: ``enroll`` a subject (video / recording -> fine-tuned checkpoint + style
+code) and ``animate`` any speech in that style (audio -> :class:`psfa.export.animation.Animation`).
+
+Progress: ``progress(stage, fraction)`` with stages ``track``, ``prepare``, ``train``, ``style``,
+``animate``; ``fraction`` is the overall fraction of the whole call in [0, 1] (monotonic), so a job can
+show it directly as its percentage.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from psfa.data.corpus import Corpus, atomic_write_json
+from psfa.errors import InputMediaError, UserError
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, float], None]
+
+
+@dataclass
+class EnrollResult:
+    checkpoint_dir: Path
+    style_code: list[float]
+    metrics: dict = field(default_factory=dict)
+    quality: dict = field(default_factory=dict)
+
+
+def default_base_model() -> Path:
+    """The base checkpoint: ``PSFA_BASE_MODEL_DIR`` when set, else the one shipped in ``psfa/assets/base``."""
+    from psfa.settings import get_settings
+
+    configured = get_settings().base_model_dir
+    return Path(configured) if configured else Path(__file__).resolve().parents[1] / "assets" / "base"
+
+
+def _stage(progress: Progress | None, stage: str, lo: float, hi: float) -> Progress:
+    def report(_inner: str, fraction: float) -> None:
+        if progress:
+            progress(stage, lo + (hi - lo) * min(1.0, max(0.0, fraction)))
+    return report
+
+
+def _load_recording(source, work_dir: Path, transcript: str | None, progress: Progress | None):
+    from psfa.tracking.recording import Recording
+
+    if isinstance(source, Recording):
+        return source
+    path = Path(source)
+    if path.is_dir() and (path / "recording.npz").is_file():
+        return Recording.load(path)
+    if not path.is_file():
+        raise InputMediaError(f"{path} is neither a video file nor a recording folder", code="not-a-video")
+    from psfa.tracking import track
+
+    return track(path, out_dir=work_dir / "recording", progress=_stage(progress, "track", 0.0, 0.3))
+
+
+def default_aux_corpus(work_dir: Path) -> Corpus | None:
+    """A small synthetic corpus (replayed during fine-tuning), made once under ``work_dir/aux-synth``."""
+    root = work_dir / "aux-synth"
+    if (root / "index.json").is_file():
+        return Corpus(root)
+    try:
+        from psfa.data.synth import make_corpus
+    except ImportError:  # pragma: no cover - synth is part of psfa
+        return None
+    shutil.rmtree(root, ignore_errors=True)
+    return make_corpus(root, subjects=4, sentences=5, seed=0)
+
+
+def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", transcript: str | None = None,
+           progress: Progress | None = None, base_model: Path | str | None = None, aux_corpora=(),
+           subject_id: str = "subject", device: str = "auto") -> EnrollResult:
+    """Track (if given a video) -> clips -> fine-tune the base model -> style code -> checkpoint.
+
+    Args:
+        video_or_recording: a video path, a saved recording folder or a ``Recording``.
+        work_dir: folder for the subject corpus, auxiliary data and the checkpoint (``work_dir/model``).
+        preset: ``fast`` (fine-tune the base with replayed auxiliary clips), ``tiny`` (tests), or any
+            other preset name (from scratch when the preset says so).
+        base_model: base checkpoint for fine-tuning presets (default :func:`default_base_model`).
+        aux_corpora: extra corpora (folders or ``Corpus``) replayed with the subject.
+    """
+    from psfa.training.checkpoint import TopologyMismatchError, read_meta
+    from psfa.training.loop import train
+    from psfa.training.presets import get_preset
+
+    t0 = time.perf_counter()
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    rec = _load_recording(video_or_recording, work_dir, transcript, progress)
+    if transcript:
+        rec.transcript = transcript
+    report = _stage(progress, "prepare", 0.3, 0.35)
+    report("prepare", 0.0)
+    clips = rec.to_clips(subject_id)
+    if not clips:
+        raise InputMediaError("the recording holds no usable speech segment", code="too-short")
+    corpus_dir = work_dir / "corpus"
+    shutil.rmtree(corpus_dir, ignore_errors=True)
+    subject_corpus = Corpus.create(corpus_dir, rec.topology)
+    for clip in clips:
+        subject_corpus.add(clip)
+    config = get_preset(preset)
+    corpora = [subject_corpus]
+    if config.replay_aux and not config.subject_only:
+        aux = [c if isinstance(c, Corpus) else Corpus(c) for c in aux_corpora]
+        if not aux:
+            made = default_aux_corpus(work_dir)
+            aux = [made] if made is not None else []
+        corpora += [c for c in aux if c.topology == rec.topology]
+    init = None
+    if config.init == "base":
+        init = Path(base_model) if base_model is not None else default_base_model()
+        if not (init / "meta.json").is_file():
+            raise UserError(f"base model {init} not found; build it with `psfa train --preset base` "
+                            "(see docs/method.md) or set PSFA_BASE_MODEL_DIR", code="no-base-model")
+        topo = read_meta(init).get("topology", {})
+        if topo.get("name") != rec.topology:
+            raise TopologyMismatchError(f"base model {init} is for topology {topo.get('name')!r}, the recording "
+                                        f"uses {rec.topology!r}")
+    report("prepare", 1.0)
+    out = work_dir / "model"
+    result = train(config, corpora, out, init=init, subjects=[subject_id] if config.subject_only else None,
+                   progress=_stage(progress, "train", 0.35, 0.95), device=device, identity=rec.identity,
+                   extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source})
+    style_report = _stage(progress, "style", 0.95, 1.0)
+    style_report("style", 0.0)
+    code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
+    metrics.update({k: v for k, v in result.metrics.items()})
+    metrics.update({"train_seconds": round(result.seconds, 2), "steps": result.steps,
+                    "windows_per_second": round(result.windows_per_second, 2),
+                    "subject_seconds": round(sum(c.seconds for c in clips), 2),
+                    "enroll_seconds": round(time.perf_counter() - t0, 2)})
+    meta = json.loads((out / "meta.json").read_text())
+    meta.update({"style_code": code, "metrics": metrics})
+    atomic_write_json(out / "meta.json", meta)
+    atomic_write_json(out / "style.json", style_document(code, out, subject_id))
+    style_report("style", 1.0)
+    return EnrollResult(checkpoint_dir=out, style_code=code, metrics=metrics, quality=dict(rec.quality))
+
+
+def style_document(code: list[float], checkpoint: Path | str, subject: str = "") -> dict:
+    """The ``style.json`` written by ``enroll`` and ``psfa style``."""
+    return {"format": 1, "style_code": [float(x) for x in code], "checkpoint": str(checkpoint), "subject": subject}
+
+
+def read_style(path: Path | str) -> list[float]:
+    """Style code from a ``style.json`` (or a bare JSON list)."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UserError(f"{path} is not a readable style JSON: {exc}") from exc
+    code = data.get("style_code") if isinstance(data, dict) else data
+    if not isinstance(code, list) or not all(isinstance(x, (int, float)) for x in code):
+        raise UserError(f"{path} holds no style_code list of numbers")
+    return [float(x) for x in code]
+
+
+def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -> tuple[list[float], dict]:
+    """Style from the subject's longest clip; audio-driven lip / face error (mm) on its clips."""
+    from psfa.audio.features import corpus_features, get_featurizer
+    from psfa.audio.windows import audio_windows
+    from psfa.inference.generate import generate
+    from psfa.inference.style import extract_style
+    from psfa.training.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    infos = sorted(corpus.clips_of(subject), key=lambda c: -c.frames)
+    model = ck.model
+    if model.decomposition.style_encoder is not None:
+        code = extract_style(model, corpus.load(infos[0].id).displacements)
+    elif model.decomposition.has_style:
+        code = np.asarray(ck.meta.get("styles", {}).get(subject, []), np.float32)
+    else:
+        code = np.zeros(0, np.float32)
+    feat = get_featurizer(ck.featurizer)
+    lips, face = ck.topology.regions["lips"], ck.topology.regions["face"]
+    errs_l, errs_f = [], []
+    for info in infos[:4]:
+        clip = corpus.load(info.id)
+        win = audio_windows(corpus_features(corpus, info.id, feat), clip.num_frames, feat.silence)
+        pred = generate(model, win, code if code.size else None, feat.silence)
+        d = np.linalg.norm(pred - clip.displacements, axis=-1)
+        errs_l.append(d[:, lips].mean())
+        errs_f.append(d[:, face].mean())
+    return code.astype(float).round(6).tolist(), {"avd_l_mm_train_clips": float(np.mean(errs_l)),
+                                                    "avd_f_mm_train_clips": float(np.mean(errs_f))}
+
+
+def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress: Progress | None = None,
+            transcript: str | None = None, chunk: int | None = None):
+    """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
+
+    ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
+    """
+    from psfa.audio.features import get_featurizer
+    from psfa.export.animation import Animation
+    from psfa.inference.generate import audio_to_windows, generate
+    from psfa.training.checkpoint import load_checkpoint
+
+    report = progress or (lambda stage, fraction: None)
+    report("animate", 0.0)
+    audio = np.asarray(audio, np.float32).reshape(-1)
+    if audio.size < 16000 // 25:
+        raise InputMediaError("the audio is shorter than one video frame (40 ms)", code="too-short")
+    ck = load_checkpoint(checkpoint_dir)
+    feat = get_featurizer(ck.featurizer)
+    windows, _ = audio_to_windows(audio, feat, transcript)
+    report("animate", 0.2)
+    style = None
+    if ck.model.decomposition.has_style:
+        style = np.asarray(style_code, np.float32).reshape(-1)
+        want = ck.model.config.decomposition.style_dim
+        if style.size != want:
+            raise UserError(f"style code has {style.size} values; checkpoint {checkpoint_dir} needs {want}",
+                            code="style-mismatch")
+    disp = generate(ck.model, windows, style, feat.silence, chunk=chunk,
+                    progress=(lambda s, f: report("animate", 0.2 + 0.8 * f)) if chunk else None)
+    identity = ck.identity if ck.identity is not None else ck.topology.template
+    anim = Animation(displacements=disp.astype(np.float32), identity=np.asarray(identity, np.float32),
+                     triangles=ck.topology.triangles, fps=25.0, topology=ck.topology.name, audio=audio,
+                     sample_rate=16000)
+    report("animate", 1.0)
+    return anim

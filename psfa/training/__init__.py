@@ -1,0 +1,1 @@
+"""Training: losses, two-pass style swapping + joint training, presets, checkpoints."""

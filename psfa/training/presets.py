@@ -1,0 +1,165 @@
+"""Training configurations and the one registry of presets by name.
+
+``paper`` is the paper's Tables 2-5 and schedule; ``fast`` fine-tunes the shipped base model (same
+network with a 256-wide transformer feed-forward) on a subject plus replayed auxiliary clips; ``base``
+trains that base network from scratch on the synthetic corpus; ``tiny`` is for tests. The ablations of
+the paper are ``paper`` with one switch changed (:func:`apply_ablation` applies them to any preset).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass, field, replace
+
+from psfa.errors import UserError
+from psfa.models.audio_encoder import AudioEncoderConfig
+from psfa.models.decoder import DecoderConfig
+from psfa.models.decomposition import DecompositionConfig
+from psfa.models.joint import ModelConfig
+from psfa.models.spiral import SpiralEncoderConfig
+from psfa.training.losses import MotionLossConfig
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Paper: L_rec 1, L_swp 3, L_cyc 1; audio path L_rec^A 2, L_swp^A 6, L_cyc^A 2."""
+
+    rec: float = 1.0
+    swp: float = 3.0
+    cyc: float = 1.0
+    rec_audio: float = 2.0
+    swp_audio: float = 6.0
+    cyc_audio: float = 2.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. ``epochs`` over the sampler; ``max_steps`` / ``max_seconds`` cap it."""
+
+    name: str = "paper"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    featurizer: str = "logmel"
+    losses: LossWeights = field(default_factory=LossWeights)
+    motion: MotionLossConfig = field(default_factory=MotionLossConfig)
+    two_pass: bool = True
+    """Run pass 2 (re-encode pass-1 outputs, swap back); off in ``no-two-pass``."""
+    use_pq: bool = True
+    """Supervise swaps with the other subject's aligned recording (p != q); off in ``no-pq``."""
+    subject_only: bool = False
+    """Train on the subject's clips only (``baseline``)."""
+    init: str = "scratch"
+    """``scratch`` or ``base`` (fine-tune the base model)."""
+    epochs: int = 50
+    lr: float = 1e-4
+    decay_after: int = 30
+    """Multiply the lr by ``decay`` per epoch after this epoch, down to ``lr_floor`` x lr."""
+    decay: float = 0.9
+    lr_floor: float = 0.1
+    batch_pairs: int = 8
+    window: int = 20
+    hop: int = 5
+    max_steps: int | None = None
+    max_seconds: float | None = None
+    pca_frames: int = 20000
+    """At most this many training frames enter the PCA that initialises the decoder's last layer."""
+    seed: int = 0
+    replay_aux: bool = True
+    """Fine-tuning presets: mix auxiliary (synthetic) clips into the subject's batches."""
+
+    @property
+    def history(self) -> int:
+        return self.model.history
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainConfig":
+        d = dict(data)
+        d["model"] = ModelConfig.from_dict(d["model"])
+        d["losses"] = LossWeights(**d["losses"])
+        d["motion"] = MotionLossConfig(**d["motion"])
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def _paper_model() -> ModelConfig:
+    return ModelConfig()
+
+
+def _base_model() -> ModelConfig:
+    """The base / fast network: the paper's, with a 256-wide transformer feed-forward (3.5x faster)."""
+    return ModelConfig(audio=AudioEncoderConfig(d_ff=256))
+
+
+def _tiny_model() -> ModelConfig:
+    return ModelConfig(
+        audio=AudioEncoderConfig(d_model=16, heads=2, d_ff=32, encoder_layers=1, dropout=0.0),
+        decomposition=DecompositionConfig(
+            spiral=SpiralEncoderConfig(channels=(4, 8, 8)),
+            decoder=DecoderConfig(code_dim=16, style_dim=8, channels=(16, 16, 16), hidden=(32, 32, 16),
+                                  basis_size=8, dropout=0.0),
+            content_dim=16, style_feature_dim=8, style_dim=8))
+
+
+ABLATIONS = ("baseline", "naive-style-encoder", "style-embedding", "no-swap", "no-pq", "no-cycle", "no-two-pass")
+
+
+def _without_style(model: ModelConfig) -> ModelConfig:
+    dec = replace(model.decomposition.decoder, style_dim=0)
+    return replace(model, decomposition=replace(model.decomposition, style_mode="none", decoder=dec))
+
+
+def apply_ablation(config: TrainConfig, ablation: str) -> TrainConfig:
+    """The paper's ablations as switches on any preset (DESIGN.md section 4).
+
+    ``no-cycle`` drops L_cyc of the decomposition network (the audio path's cycle term, which reuses
+    the pass-2 style codes, stays); ``no-two-pass`` drops pass 2 entirely (no L_cyc, no L_cyc^A).
+    """
+    w = config.losses
+    name = f"{config.name}+{ablation}" if config.name != "paper" else ablation
+    if ablation == "baseline":
+        return replace(config, name=name, model=_without_style(config.model), subject_only=True, two_pass=False,
+                       losses=replace(w, swp=0.0, cyc=0.0, swp_audio=0.0, cyc_audio=0.0))
+    if ablation == "naive-style-encoder":
+        return replace(config, name=name, two_pass=False,
+                       losses=replace(w, swp=0.0, cyc=0.0, swp_audio=0.0, cyc_audio=0.0))
+    if ablation == "style-embedding":
+        dec = replace(config.model.decomposition, style_mode="embedding")
+        return replace(config, name=name, model=replace(config.model, decomposition=dec))
+    if ablation == "no-swap":
+        return replace(config, name=name, losses=replace(w, swp=0.0, swp_audio=0.0))
+    if ablation == "no-pq":
+        return replace(config, name=name, use_pq=False)
+    if ablation == "no-cycle":
+        return replace(config, name=name, losses=replace(w, cyc=0.0))
+    if ablation == "no-two-pass":
+        return replace(config, name=name, two_pass=False, losses=replace(w, cyc=0.0, cyc_audio=0.0))
+    raise UserError(f"unknown ablation {ablation!r}; one of {', '.join(ABLATIONS)}")
+
+
+def _presets() -> dict[str, TrainConfig]:
+    paper = TrainConfig(name="paper", model=_paper_model())
+    out = {
+        "paper": paper,
+        "base": TrainConfig(name="base", model=_base_model(), epochs=12, lr=3e-4, decay_after=6, batch_pairs=8),
+        "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
+                            batch_pairs=8, max_steps=250, max_seconds=270.0),
+        "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
+                            pca_frames=2000, replay_aux=False),
+    }
+    for ab in ABLATIONS:
+        out[ab] = apply_ablation(paper, ab)
+    return out
+
+
+def preset_names() -> list[str]:
+    return list(_presets())
+
+
+def get_preset(name: str, **overrides) -> TrainConfig:
+    """A preset by name, with optional field overrides (e.g. ``epochs=2``)."""
+    presets = _presets()
+    if name not in presets:
+        raise UserError(f"unknown preset {name!r}; available: {', '.join(presets)}")
+    return replace(presets[name], **overrides) if overrides else presets[name]
