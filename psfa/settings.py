@@ -68,6 +68,8 @@ class Settings(BaseSettings):
     task_time_limit_s: int = Field(default=3 * 3600 + 300, ge=1)
     broker_visibility_timeout_s: int = Field(default=4 * 3600, ge=1)
     """Redis: an unacknowledged message returns to the queue after this long."""
+    broker_key_prefix: str = ""
+    """Redis: a prefix for every broker key, so several deployments (or test runs) share one Redis."""
     webhook_max_attempts: int = Field(default=6, ge=1)
     webhook_timeout_s: float = Field(default=10.0, gt=0)
     prefer_wait_max_s: float = Field(default=60.0, ge=0)

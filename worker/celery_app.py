@@ -28,7 +28,10 @@ def broker_options(settings: Settings) -> dict:
         return {"data_folder_in": str(folder / "queue"), "data_folder_out": str(folder / "queue"),
                 "processed_folder": str(folder / "processed"), "store_processed": False,
                 "control_folder": str(folder / "control"), "polling_interval": 0.2}
-    return {"visibility_timeout": settings.broker_visibility_timeout_s}
+    opts: dict = {"visibility_timeout": settings.broker_visibility_timeout_s}
+    if settings.broker_key_prefix:
+        opts["global_keyprefix"] = settings.broker_key_prefix
+    return opts
 
 
 def create_celery_app(settings: Settings | None = None, register: bool = True) -> Celery:

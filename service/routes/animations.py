@@ -118,7 +118,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
                   input={"source": "text", "text": req.text, "voice": req.voice, "subject_id": style.subject_id,
                          "style_version_id": style.id, "outputs": list(dict.fromkeys(req.outputs))})
         await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
-    elif ctype == "multipart/form-data":
+    elif ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
         try:
             form = await request.form(max_files=1, max_fields=20)
         except Exception as e:  # starlette raises MultiPartException / HTTPException for bad bodies

@@ -1,0 +1,67 @@
+"""Page authentication for the dashboard: the ``psfa_session`` cookie (see service/auth.py) read on
+page loads, a double-submit cookie against login CSRF, and form CSRF checks.
+
+API calls the pages make go to /v1 with the same cookie and the header ``X-CSRF-Token``
+(service.auth.authenticate checks it); the server-rendered forms (log in, log out) carry the token
+in a hidden field that is checked here.
+"""
+
+from __future__ import annotations
+
+import hmac
+import secrets
+from dataclasses import dataclass
+
+from fastapi import Request, Response
+from sqlalchemy import select
+
+from psfa.settings import Environment, Settings
+from service.auth import SESSION_COOKIE, Principal, read_session
+from service.registry.db import Registry
+from service.registry.models import ApiKey, Tenant
+
+LOGIN_CSRF_COOKIE = "psfa_login_csrf"
+
+
+@dataclass(frozen=True)
+class PageSession:
+    """Who is looking at a page, and the CSRF token their scripts and forms must send."""
+
+    principal: Principal
+    csrf: str
+    tenant_name: str
+    key_name: str
+
+
+def page_session(request: Request) -> PageSession | None:
+    """The signed-in key behind the request's session cookie, or None (expired, revoked, absent)."""
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if not cookie:
+        return None
+    settings: Settings = request.app.state.settings
+    data = read_session(cookie, settings)
+    if data is None:
+        return None
+    registry: Registry = request.app.state.registry
+    with registry.session() as s:
+        row = s.scalar(select(ApiKey).where(ApiKey.id == str(data["kid"]), ApiKey.revoked_at.is_(None)))
+        if row is None:
+            return None
+        tenant = s.get(Tenant, row.tenant_id)
+        principal = Principal(row.tenant_id, row.id, tuple(row.scopes or ()), bool(row.is_admin), "session")
+        return PageSession(principal, str(data["csrf"]), tenant.name if tenant else row.tenant_id, row.name)
+
+
+def csrf_matches(sent: str | None, expected: str | None) -> bool:
+    return bool(sent) and bool(expected) and hmac.compare_digest(str(sent), str(expected))
+
+
+def login_csrf(request: Request, response: Response) -> str:
+    """The login form's token: reuse the browser's pre-session cookie or set a new one."""
+    token = request.cookies.get(LOGIN_CSRF_COOKIE)
+    if not token or len(token) > 100:
+        token = secrets.token_urlsafe(24)
+    settings: Settings = request.app.state.settings
+    response.set_cookie(LOGIN_CSRF_COOKIE, token, max_age=3600, httponly=True, samesite="strict",
+                        secure=settings.env is Environment.production, path="/")
+    return token

@@ -1,0 +1,71 @@
+"""API fixtures: an app on a fresh data dir, two tenants with keys and an admin key."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from psfa.settings import Settings
+from service.app import create_app
+from service.auth import create_key, create_tenant
+
+
+@dataclass
+class Api:
+    client: TestClient
+    app: object
+    settings: Settings
+    key_a: str
+    key_b: str
+    admin: str
+
+    def h(self, key: str | None = None, **extra: str) -> dict:
+        return {"Authorization": f"Bearer {key or self.key_a}", **extra}
+
+
+def make_api(data_dir: Path, **overrides) -> Api:
+    settings = Settings(data_dir=data_dir, bootstrap_dev_keys=False, **overrides)
+    app = create_app(settings)
+    reg = app.state.registry
+    create_tenant(reg, "Tenant A", "ten_a")
+    create_tenant(reg, "Tenant B", "ten_b")
+    create_tenant(reg, "Admins", "admin")
+    key_a, _ = create_key(reg, "ten_a", "a")
+    key_b, _ = create_key(reg, "ten_b", "b")
+    admin, _ = create_key(reg, "admin", "root", is_admin=True)
+    return Api(TestClient(app), app, settings, key_a, key_b, admin)
+
+
+@pytest.fixture()
+def api(settings_env: Path) -> Api:
+    a = make_api(settings_env, enroll_min_seconds=1.0, enroll_max_seconds=8.0, animate_max_seconds=8.0,
+                 max_upload_mb=2)
+    yield a
+    a.client.close()
+    a.app.state.registry.dispose()
+
+
+@pytest.fixture(scope="session")
+def media(tmp_path_factory) -> dict[str, Path]:
+    from svc_media import make_video, make_wav
+
+    d = tmp_path_factory.mktemp("media")
+    out = {
+        "ok_video": make_video(d / "ok.mp4", 3.0),
+        "silent_video": make_video(d / "silent.mp4", 3.0, audio=False),
+        "short_video": make_video(d / "short.mp4", 0.5),
+        "long_video": make_video(d / "long.mp4", 9.0, size=32),
+        "wav": make_wav(d / "speech.wav", 2.0),
+        "long_wav": make_wav(d / "long.wav", 9.0),
+    }
+    (d / "notes.txt").write_text("hello, this is not a video\n" * 10)
+    out["text"] = d / "notes.txt"
+    corrupt = bytearray(out["ok_video"].read_bytes()[:64]) + bytes(4000)
+    (d / "corrupt.mp4").write_bytes(bytes(corrupt))
+    out["corrupt_video"] = d / "corrupt.mp4"
+    (d / "big.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(3 * 1024 * 1024))
+    out["big"] = d / "big.mp4"
+    return out
