@@ -6,6 +6,11 @@ next region of interest, detection runs only when the track is lost) with ``refi
 once ``max_num_faces=2`` (measured here on 256 px video: 3.5 ms/frame with one face, 9.8 ms with
 two), so by default a separate 2-face pass looks at one frame per ``face_check_interval_s``; with an
 interval of 0 the tracker itself runs with ``max_num_faces=2`` on every frame.
+
+Warm-up: when the face is (re)acquired, the same frame is processed ``warmup`` more times before its
+landmarks are used. Measured on a still photo (docs/benchmarks/tracking.md): without it the region of
+interest needs ~5 frames to settle (landmarks move by up to 5 px) and then keeps alternating frame by
+frame by ~1 px on the lower face; with 8 warm-up passes both drop to ~0.3 px.
 """
 
 from __future__ import annotations
@@ -45,8 +50,9 @@ class FaceMeshTracker:
     """Stateful video-mode face mesh; use as a context manager and call :meth:`process` per frame."""
 
     def __init__(self, min_detection_confidence: float = 0.5, min_tracking_confidence: float = 0.5,
-                 check_every: int = 25) -> None:
-        """``check_every``: run the 2-face check every that many frames (0: track with 2 faces)."""
+                 check_every: int = 25, warmup: int = 8) -> None:
+        """``check_every``: run the 2-face check every that many frames (0: track with 2 faces);
+        ``warmup``: extra passes over the frame where the face is (re)acquired."""
         import mediapipe as mp
 
         fm = mp.solutions.face_mesh
@@ -59,6 +65,8 @@ class FaceMeshTracker:
                                      min_detection_confidence=min_detection_confidence)
                          if check_every else None)
         self._count = 0
+        self._warmup = warmup
+        self._had_face = False
 
     def __enter__(self) -> "FaceMeshTracker":
         return self
@@ -74,6 +82,10 @@ class FaceMeshTracker:
     def process(self, image: np.ndarray) -> FrameLandmarks:
         """``image (H, W, 3)`` uint8 RGB -> landmarks of the largest face (and the face count if checked)."""
         result = self._tracker.process(image)
+        if result.multi_face_landmarks and not self._had_face:
+            for _ in range(self._warmup):
+                result = self._tracker.process(image)
+        self._had_face = bool(result.multi_face_landmarks)
         faces = [_to_array(f) for f in (result.multi_face_landmarks or [])]
         num_faces: int | None = None
         if self._checker is None:
