@@ -75,3 +75,16 @@ def test_bad_render_config() -> None:
         RenderConfig(size=255)
     with pytest.raises(ValueError, match="samples"):
         RenderConfig(samples=3)
+
+
+def test_missing_egl_names_the_packages(monkeypatch: pytest.MonkeyPatch) -> None:
+    import ctypes
+
+    from psfa.render import gl
+
+    def no_lib(name: str, *a: object, **k: object) -> None:
+        raise OSError(f"{name}: cannot open shared object file")
+
+    monkeypatch.setattr(ctypes, "CDLL", no_lib)
+    with pytest.raises(gl.RenderUnavailable, match="apt-get install libegl1 libgl1 libgl1-mesa-dri"):
+        gl.check_egl_library()
