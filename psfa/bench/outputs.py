@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import statistics
 import time
 from pathlib import Path
@@ -39,13 +40,25 @@ def synthetic_animation(seconds: float = SECONDS, seed: int = 0):  # -> Animatio
     return Animation.from_topology(disp, topo, audio=tone(seconds), sample_rate=16000, fps=FPS)
 
 
-def _median_time(fn, repeats: int) -> float:  # noqa: ANN001
-    times = []
+def _cpu_seconds() -> float:
+    """User + system time of this process and its waited-for children (ffmpeg)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _measure(fn, repeats: int) -> tuple[float, float]:  # noqa: ANN001
+    """Median wall seconds and median CPU seconds (all cores, incl. ffmpeg) of ``fn()``."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = _cpu_seconds(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(_cpu_seconds() - c0)
+    return statistics.median(walls), statistics.median(cpus)
+
+
+def _median_time(fn, repeats: int) -> float:  # noqa: ANN001
+    return _measure(fn, repeats)[0]
 
 
 def _pyrender_rebuild_fps(anim, frames: int) -> float:  # noqa: ANN001
@@ -96,9 +109,10 @@ def run(out_dir: Path, quick: bool = False) -> dict:
     speed: dict = {}
     for mode in ("shaded", "wireframe", "side_by_side"):
         gt = anim.displacements * 0.8 if mode == "side_by_side" else None
-        dt = _median_time(lambda: render_mp4(anim, out_dir / f"{mode}.mp4", mode=mode, size=512, ground_truth=gt),
-                          repeats)
+        dt, cpu = _measure(lambda: render_mp4(anim, out_dir / f"{mode}.mp4", mode=mode, size=512, ground_truth=gt),
+                           repeats)
         speed[f"render_encode_{mode}_fps"] = round(t_frames / dt, 1)
+        speed[f"render_encode_{mode}_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
     with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512)) as r:
         verts = anim.vertices()
         frames = []
@@ -156,7 +170,8 @@ def markdown(result: dict) -> str:
     lines = [markdown_header(result["machine"]), "",
              f"Sequence: synthetic, {result['seconds']:.0f} s = {result['frames']} frames at 25 fps, "
              "mediapipe468 (468 vertices, 852 triangles), panels 512x512.", "",
-             "| render + encode (frames/s, median) | value |", "|---|---|"]
+             "| render + encode, median (fps = frames/s wall clock; cpu_ms = CPU time per frame, all "
+             "threads and ffmpeg) | value |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in r.items()]
     lines += ["", "| format (10 s) | size | write time (s) |", "|---|---|---|"]
     for fmt in ("npz", "obj", "ply", "glb"):
