@@ -56,12 +56,13 @@ def csrf_matches(sent: str | None, expected: str | None) -> bool:
     return bool(sent) and bool(expected) and hmac.compare_digest(str(sent), str(expected))
 
 
-def login_csrf(request: Request, response: Response) -> str:
-    """The login form's token: reuse the browser's pre-session cookie or set a new one."""
+def login_token(request: Request) -> str:
+    """The login form's token: the browser's pre-session cookie if it has one, else a new one."""
     token = request.cookies.get(LOGIN_CSRF_COOKIE)
-    if not token or len(token) > 100:
-        token = secrets.token_urlsafe(24)
+    return token if token and len(token) <= 100 else secrets.token_urlsafe(24)
+
+
+def set_login_cookie(request: Request, response: Response, token: str) -> None:
     settings: Settings = request.app.state.settings
     response.set_cookie(LOGIN_CSRF_COOKIE, token, max_age=3600, httponly=True, samesite="strict",
                         secure=settings.env is Environment.production, path="/")
-    return token

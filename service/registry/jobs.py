@@ -44,36 +44,39 @@ def claim(registry: Registry, job_id: str, worker: str, lease_s: float) -> Claim
     fails the job with ``worker-lost`` and also raises ClaimRefused.
     """
     now = utcnow()
-    with registry.session() as s:
+    refused: str | None = None
+    with registry.session() as s:  # refusals that change state commit before raising
         job = s.get(Job, job_id)
         if job is None:
             raise ClaimRefused(f"job {job_id} does not exist")
         if job.status in TERMINAL:
             raise ClaimRefused(f"job {job_id} is already {job.status}")
-        if job.cancel_requested:
-            _finish(s, job, JobStatus.canceled, error=problem_body("canceled", "canceled before it started",
-                                                                    status=409))
-            raise ClaimRefused(f"job {job_id} was canceled")
         if job.status == JobStatus.running.value and job.lease_until and job.lease_until > now \
                 and job.worker != worker:
             raise ClaimRefused(f"job {job_id} is running on {job.worker}")
-        if job.attempts >= job.max_attempts:
+        if job.cancel_requested:
+            _finish(s, job, JobStatus.canceled, error=problem_body("canceled", "canceled before it started"))
+            refused = f"job {job_id} was canceled"
+        elif job.attempts >= job.max_attempts:
             _finish(s, job, JobStatus.failed, error=problem_body(
                 "worker-lost", f"the worker running this job stopped {job.attempts} times "
                                f"(limit {job.max_attempts}); the job was given up"))
             s.add(JobLog(job_id=job_id, level="error", message="attempt cap reached: job failed"))
-            raise ClaimRefused(f"job {job_id} reached its attempt cap")
-        prev_attempts = job.attempts
-        res = s.execute(
-            update(Job)
-            .where(Job.id == job_id, Job.attempts == prev_attempts, Job.status.notin_(TERMINAL))
-            .values(status=JobStatus.running.value, attempts=prev_attempts + 1, worker=worker,
-                    lease_until=now + dt.timedelta(seconds=lease_s),
-                    started_at=func.coalesce(Job.started_at, now), updated_at=now)
-        )
-        if res.rowcount != 1:
-            raise ClaimRefused(f"job {job_id} was claimed concurrently")
-        s.add(JobLog(job_id=job_id, message=f"attempt {prev_attempts + 1} started on {worker}"))
+            refused = f"job {job_id} reached its attempt cap"
+        else:
+            prev_attempts = job.attempts
+            res = s.execute(
+                update(Job)
+                .where(Job.id == job_id, Job.attempts == prev_attempts, Job.status.notin_(TERMINAL))
+                .values(status=JobStatus.running.value, attempts=prev_attempts + 1, worker=worker,
+                        lease_until=now + dt.timedelta(seconds=lease_s),
+                        started_at=func.coalesce(Job.started_at, now), updated_at=now)
+            )
+            if res.rowcount != 1:
+                raise ClaimRefused(f"job {job_id} was claimed concurrently")
+            s.add(JobLog(job_id=job_id, message=f"attempt {prev_attempts + 1} started on {worker}"))
+    if refused:
+        raise ClaimRefused(refused)
     with registry.session() as s:
         job = s.get(Job, job_id)
         assert job is not None
