@@ -35,11 +35,8 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=100, desc="track", unit="%", file=sys.stderr, disable=not sys.stderr.isatty())
 
     def progress(stage: str, fraction: float) -> None:
-        weights = {"probe": 0, "audio": 2, "landmarks": 5, "align": 90, "smooth": 94, "transcribe": 96, "done": 100}
-        base = weights.get(stage, bar.n)
-        value = base + (88 * fraction if stage == "landmarks" else 0)
         bar.set_description(f"track: {stage}")
-        bar.update(max(0, int(value) - bar.n))
+        bar.update(max(0, int(100 * fraction) - bar.n))
 
     try:
         rec = track(args.video, out_dir=args.out, progress=progress, config=cfg)

@@ -25,18 +25,36 @@ class Transcript:
     words: list[tuple[str, float, float]] = field(default_factory=list)
 
 
-def transcribe(audio: np.ndarray, sample_rate: int = 16000, chunk_s: float = 30.0) -> Transcript:
-    """Recognise ``(S,)`` float mono audio at 16 kHz. Long audio is decoded in chunks of ``chunk_s``."""
+def chunk_bounds(audio: np.ndarray, sample_rate: int, chunk_s: float, search_s: float = 2.0) -> list[int]:
+    """Sample indices cutting ``audio`` into pieces of about ``chunk_s``, each cut at the quietest
+    20 ms within ``search_s`` of the nominal boundary (so no word is cut in two, if there is a pause)."""
+    n = len(audio)
+    bounds = [0]
+    hop = sample_rate // 50
+    while n - bounds[-1] > chunk_s * sample_rate * 1.5:
+        centre = bounds[-1] + int(chunk_s * sample_rate)
+        lo, hi = centre - int(search_s * sample_rate), min(n, centre + int(search_s * sample_rate))
+        frames = audio[lo : hi - (hi - lo) % hop].reshape(-1, hop)
+        bounds.append(lo + int(np.argmin((frames.astype(np.float64) ** 2).mean(axis=1))) * hop + hop // 2)
+    bounds.append(n)
+    return bounds
+
+
+def transcribe(audio: np.ndarray, sample_rate: int = 16000, chunk_s: float = 20.0) -> Transcript:
+    """Recognise ``(S,)`` float mono audio at 16 kHz (about 0.4x real time on one core here).
+
+    Long audio is decoded in pieces of about ``chunk_s`` cut at quiet points (:func:`chunk_bounds`).
+    """
     from pocketsphinx import Decoder
 
     if sample_rate != 16000:
         raise ValueError("pocketsphinx's en-us model needs 16 kHz audio")
     decoder = Decoder(samprate=16000, loglevel="FATAL")
     pcm = (np.clip(audio, -1.0, 1.0) * 32767).astype(np.int16)
-    step = int(chunk_s * sample_rate)
     words: list[tuple[str, float, float]] = []
-    for start in range(0, max(len(pcm), 1), step):
-        chunk = pcm[start : start + step]
+    bounds = chunk_bounds(audio, sample_rate, chunk_s)
+    for start, end in zip(bounds[:-1], bounds[1:]):
+        chunk = pcm[start:end]
         if chunk.size < sample_rate // 10:
             continue
         decoder.start_utt()

@@ -50,7 +50,8 @@ def check_duration(duration_s: float, config: TrackConfig, name: str) -> None:
                               code="too-long")
 
 
-def _landmark_pass(path: Path, config: TrackConfig, fps_hint: float, duration_s: float, progress: Progress):
+def _landmark_pass(path: Path, config: TrackConfig, fps_hint: float, duration_s: float, progress: Progress,
+                   span: tuple[float, float]):
     """Run the face mesh over every frame. Returns times (F,), landmarks (F, 478, 3) NaN when lost,
     face counts (F,) -1 when unchecked, processed frame size."""
     check_every = int(round(config.face_check_interval_s * (fps_hint or 25.0))) if config.face_check_interval_s > 0 else 0
@@ -65,7 +66,8 @@ def _landmark_pass(path: Path, config: TrackConfig, fps_hint: float, duration_s:
             marks.append(out.landmarks if out.landmarks is not None else empty)
             counts.append(-1 if out.num_faces is None else out.num_faces)
             if frame.index % 25 == 0:
-                progress("landmarks", min(1.0, frame.t / max(duration_s, 1e-6)))
+                done = min(1.0, frame.t / max(duration_s, 1e-6))
+                progress("landmarks", span[0] + (span[1] - span[0]) * done)
     if not times:
         raise InputMediaError(f"{path.name}: no picture can be decoded", code="not-a-video")
     return np.asarray(times), np.stack(marks), np.asarray(counts), size
@@ -111,6 +113,9 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
           config: TrackConfig | None = None) -> Recording:
     """Track a talking video into a :class:`Recording` (saved to ``out_dir`` when given).
 
+    ``progress(stage, fraction)`` receives the stage name (probe, audio, landmarks, align, smooth,
+    transcribe, done) and the overall fraction done, which never decreases.
+
     Raises:
         InputMediaError: codes ``not-a-video``, ``no-audio``, ``too-short``, ``too-long``, ``no-face``,
             ``multiple-faces``, ``face-too-small``.
@@ -130,12 +135,13 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
     if topo.num_vertices != NUM_VERTICES:
         raise ValueError(f"only the {NUM_VERTICES}-vertex MediaPipe topology can be tracked, not {cfg.topology!r}")
 
-    progress("audio", 0.0)
+    progress("audio", 0.01)
     audio = decode_audio(path, cfg.sample_rate, info.video_start_s, cfg.av_offset_s)
     timings["audio"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    times, marks, counts, (w, h) = _landmark_pass(path, cfg, info.fps, header_s, progress)
+    times, marks, counts, (w, h) = _landmark_pass(path, cfg, info.fps, header_s, progress,
+                                                   (0.03, 0.75 if cfg.asr else 0.9))
     timings["landmarks"] = time.perf_counter() - t1
     step = float(np.median(np.diff(times))) if len(times) > 1 else 1.0 / (info.fps or 25.0)
     duration = float(times[-1] + step)
@@ -160,7 +166,7 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
         raise InputMediaError(f"{path.name}: the face is too small ({np.median(ipd_px):.0f} px between the eyes, "
                               f"need {cfg.min_face_px:g})", code="face-too-small")
 
-    progress("align", 0.0)
+    progress("align", 0.75 if cfg.asr else 0.9)
     t2 = time.perf_counter()
     k = geo.mm_per_pixel(pts)
     aligned, identity, (s, r, tr), rms = _fit(pts * k, topo)
@@ -175,7 +181,7 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
     conf, _ = _resample(ts, conf_src, grid, cfg.max_interp_gap_s, step)
     confidence = (conf * rel).astype(np.float32)
 
-    progress("smooth", 0.0)
+    progress("smooth", 0.77 if cfg.asr else 0.95)
     sm = get_smoothing(cfg.smoothing)
     smoothed = smooth_motion(disp, topo.regions["lips"], sm)
     poses = geo.orthonormalise_poses(smooth_series(poses.reshape(num, 16), sm.face_window).reshape(num, 4, 4))
@@ -201,7 +207,7 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
     if cfg.asr:
         from psfa.tracking.asr import transcribe
 
-        progress("transcribe", 0.0)
+        progress("transcribe", 0.8)
         t3 = time.perf_counter()
         result = transcribe(audio, cfg.sample_rate)
         transcript, words = result.text, result.words
