@@ -21,6 +21,7 @@ from psfa.export.animation import Animation
 from psfa.render.encoder import EncoderConfig, Mp4Writer
 from psfa.render.overlay import Blender, colorbar_strip, colormap_lut, map_errors, nice_ceiling, text_overlay
 from psfa.render.scene import FaceRenderer, RenderConfig
+from psfa.render.software import SoftwareFaceRenderer
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ class VideoConfig:
             errors rounded up to a nice number.
         colormap: matplotlib colour map of the heatmap.
         labels: draw panel titles in ``side_by_side``.
+        backend: ``auto`` (EGL, else the numpy rasteriser with a warning), ``egl`` or ``software``.
     """
 
     render: RenderConfig = field(default_factory=RenderConfig)
@@ -47,6 +49,7 @@ class VideoConfig:
     error_max_mm: float | None = None
     colormap: str = "inferno"
     labels: bool = True
+    backend: str = "auto"
 
 
 def _ground_truth_vertices(animation: Animation, ground_truth: Animation | np.ndarray) -> np.ndarray:
@@ -63,6 +66,24 @@ def _ground_truth_vertices(animation: Animation, ground_truth: Animation | np.nd
         log.warning("ground truth has %d frames, prediction %d: rendering the common %d",
                     gt.shape[0], animation.num_frames, min(gt.shape[0], animation.num_frames))
     return gt
+
+
+def open_renderer(identity: np.ndarray, triangles: np.ndarray, config: RenderConfig, backend: str = "auto"):
+    """A :class:`FaceRenderer` (EGL) or, for ``software`` or when EGL is unavailable in ``auto``, a
+    :class:`~psfa.render.software.SoftwareFaceRenderer`."""
+    from psfa.render.gl import RenderUnavailable
+
+    if backend not in ("auto", "egl", "software"):
+        raise UserError(f"unknown render backend {backend!r}; choose auto, egl or software")
+    if backend == "software":
+        return SoftwareFaceRenderer(identity, triangles, config)
+    try:
+        return FaceRenderer(identity, triangles, config)
+    except RenderUnavailable as exc:
+        if backend == "egl":
+            raise
+        log.warning("%s; falling back to the much slower numpy rasteriser", exc)
+        return SoftwareFaceRenderer(identity, triangles, config)
 
 
 def _bar_width(size: int) -> int:
@@ -106,7 +127,7 @@ def render_mp4(animation: Animation, out_path: Path | str, mode: str = "shaded",
     width = rcfg.size * 3 + _bar_width(rcfg.size) if gt is not None else rcfg.size
     height = rcfg.size
 
-    with FaceRenderer(animation.identity, animation.triangles, rcfg) as renderer, \
+    with open_renderer(animation.identity, animation.triangles, rcfg, cfg.backend) as renderer, \
             Mp4Writer(out_path, width, height, animation.fps, animation.audio, animation.sample_rate,
                       num_frames=num_frames, config=cfg.encoder) as writer:
         frames = _frames(renderer, pred, gt, mode, cfg, width, height)
@@ -119,7 +140,7 @@ def render_mp4(animation: Animation, out_path: Path | str, mode: str = "shaded",
     return out_path
 
 
-def _frames(renderer: FaceRenderer, pred: np.ndarray, gt: np.ndarray | None, mode: str, cfg: VideoConfig,
+def _frames(renderer: FaceRenderer | SoftwareFaceRenderer, pred: np.ndarray, gt: np.ndarray | None, mode: str, cfg: VideoConfig,
             width: int, height: int):  # -> Iterator[np.ndarray]
     """Yield ``(height, width, 3)`` uint8 frames one by one."""
     if gt is None:
