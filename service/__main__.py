@@ -3,7 +3,9 @@ and the dashboard, on one machine with the embedded defaults (SQLite, filesystem
 storage). In development the first start creates an admin key and a demo tenant key and prints them
 once. Ctrl-C stops both processes.
 
-``python -m service --no-worker`` runs the API alone (several machines: see docs/deploy.md).
+``python -m service --no-worker`` runs the API alone (several machines: see docs/deploy.md);
+``python -m service migrate`` applies the registry migrations; ``python -m service create-key --tenant T``
+creates a tenant (if needed) and prints a new API key for it.
 """
 
 from __future__ import annotations
@@ -47,12 +49,33 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m service", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--no-worker", action="store_true", help="do not start the embedded worker")
+    sub = parser.add_subparsers(dest="command")
+    sub.add_parser("migrate", help="apply the registry migrations and exit")
+    ck = sub.add_parser("create-key", help="create an API key (and its tenant if new); prints the key once")
+    ck.add_argument("--tenant", required=True, help="tenant id, e.g. acme")
+    ck.add_argument("--name", default="", help="tenant display name for a new tenant")
+    ck.add_argument("--admin", action="store_true")
     args = parser.parse_args(argv)
     settings = get_settings()
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     registry = Registry(settings.resolved_database_url)
     registry.upgrade()
+    if args.command == "migrate":
+        registry.dispose()
+        return
+    if args.command == "create-key":
+        from service.auth import create_key, create_tenant
+        from service.registry.models import Tenant
+
+        with registry.session() as s:
+            exists = s.get(Tenant, args.tenant) is not None
+        if not exists:
+            create_tenant(registry, args.name or args.tenant, args.tenant)
+        secret, _ = create_key(registry, args.tenant, "cli", is_admin=args.admin)
+        registry.dispose()
+        sys.stdout.write(secret + "\n")
+        return
     keys = bootstrap_dev_keys(registry, settings)
     registry.dispose()
     if keys:
