@@ -120,6 +120,11 @@ def run(out_dir: Path, quick: bool = False) -> dict:
         speed["render_only_shaded_fps"] = round(t_frames / dt, 1)
         last = frames[-1]
         frames.clear()
+    from psfa.render.software import SoftwareFaceRenderer
+
+    sw = SoftwareFaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512))
+    n_sw = min(t_frames, 25)
+    speed["software_fallback_render_only_fps"] = round(n_sw / _median_time(lambda: [sw.shaded(v) for v in verts[:n_sw]], 1), 1)
     for samples in (0,):
         with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512, samples=samples)) as r:
             dt = _median_time(lambda: [r.shaded(v) for v in verts], repeats)

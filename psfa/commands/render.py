@@ -18,6 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=int, default=512, help="panel width and height in pixels (default 512)")
     p.add_argument("--error-max", type=float, default=None, help="top of the heatmap scale in mm")
     p.add_argument("--no-audio", action="store_true", help="write a silent video")
+    p.add_argument("--backend", choices=("auto", "egl", "software"), default="auto",
+                   help="auto: EGL, else the slow numpy rasteriser (default)")
     p.set_defaults(func=run)
 
 
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     gt = load_animation(args.ground_truth) if args.ground_truth is not None else None
     if args.mode == "side_by_side" and gt is None:
         raise UserError("--mode side_by_side needs --ground-truth GT.npz")
-    config = replace(VideoConfig(), error_max_mm=args.error_max)
+    config = replace(VideoConfig(), error_max_mm=args.error_max, backend=args.backend)
     bar = tqdm(total=anim.num_frames, desc="render", unit="frame", file=sys.stderr, disable=not sys.stderr.isatty())
 
     def progress(stage: str, fraction: float) -> None:
