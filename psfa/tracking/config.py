@@ -27,6 +27,8 @@ class TrackConfig:
         av_offset_s: extra audio delay in seconds (positive: the voice comes later than the picture).
         asr: transcribe the audio with pocketsphinx (for same-sentence pairing).
         max_long_side: frames whose long side exceeds this are downscaled before the face mesh (0: never).
+        warmup_passes: extra face-mesh passes over the frame where the face is (re)acquired, so the
+            region of interest settles (see :mod:`psfa.tracking.landmarks`).
         end_s: track only the first ``end_s`` seconds (None: all); the duration limits then apply
             to the trimmed length (for tests and benchmarks on part of a clip).
     """
@@ -47,6 +49,7 @@ class TrackConfig:
     av_offset_s: float = 0.0
     asr: bool = False
     max_long_side: int = 0
+    warmup_passes: int = 8
     end_s: float | None = None
 
     def to_dict(self) -> dict:

@@ -58,7 +58,8 @@ def _landmark_pass(path: Path, config: TrackConfig, fps_hint: float, duration_s:
     times, marks, counts = [], [], []
     size = (0, 0)
     empty = np.full((478, 3), np.nan, np.float32)
-    with FaceMeshTracker(config.min_detection_confidence, config.min_tracking_confidence, check_every) as fm:
+    with FaceMeshTracker(config.min_detection_confidence, config.min_tracking_confidence, check_every,
+                         config.warmup_passes) as fm:
         for frame in iter_frames(path, config.max_long_side, config.end_s):
             size = (frame.image.shape[1], frame.image.shape[0])
             out = fm.process(frame.image)
