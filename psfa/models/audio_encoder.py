@@ -13,7 +13,8 @@ from torch import nn
 class AudioEncoderConfig:
     """Paper Table 2: W=16 frames, d_model 64, 4 heads, d_ff 2048, 3 encoder layers, 1 decoder layer."""
 
-    feature_dim: int = 80
+    feature_dim: int = 40
+    """40 = the log-mel featurizer; training sets it from the featurizer."""
     window: int = 16
     d_model: int = 64
     heads: int = 4

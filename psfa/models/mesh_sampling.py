@@ -179,48 +179,44 @@ def quadric_decimate(vertices: np.ndarray, triangles: np.ndarray, target: int
 
 def _barycentric_up(fine: np.ndarray, coarse: np.ndarray, coarse_tris: np.ndarray, keep: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sparse ``U (N_fine, N_coarse)``: kept vertices copy themselves, others take the barycentric
+    weights of the closest point on the closest coarse triangle (nearest coarse vertex if none)."""
+    n = len(fine)
+    kept = -np.ones(n, dtype=np.int64)
+    kept[keep] = np.arange(len(keep))
     rows, cols, vals = [], [], []
-    kept = {int(v): i for i, v in enumerate(keep)}
-    for v in range(len(fine)):
-        if v in kept:
+    if len(coarse_tris):
+        t = coarse[coarse_tris]  # (F, 3, 3)
+        e0, e1 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        a, b, c = (e0 * e0).sum(1), (e0 * e1).sum(1), (e1 * e1).sum(1)
+        det = a * c - b * b
+        ok = np.abs(det) > 1e-12
+    for v in range(n):
+        if kept[v] >= 0:
             rows.append(v)
-            cols.append(kept[v])
+            cols.append(int(kept[v]))
             vals.append(1.0)
             continue
         p = fine[v]
-        if len(coarse_tris) == 0:
-            j = int(np.argmin(np.linalg.norm(coarse - p, axis=1)))
+        if not len(coarse_tris):
             rows.append(v)
-            cols.append(j)
+            cols.append(int(np.argmin(np.linalg.norm(coarse - p, axis=1))))
             vals.append(1.0)
             continue
-        tri = coarse[coarse_tris]  # (F, 3, 3)
-        best = None
-        for f, t in enumerate(tri):
-            w = _project_barycentric(p, t)
-            dist = float(np.linalg.norm(w @ t - p))
-            if best is None or dist < best[0]:
-                best = (dist, f, w)
-        _, f, w = best
-        for c in range(3):
+        d = p - t[:, 0]
+        r0, r1 = (e0 * d).sum(1), (e1 * d).sum(1)
+        safe = np.where(ok, det, 1.0)
+        u = np.where(ok, (c * r0 - b * r1) / safe, 0.0)
+        w2 = np.where(ok, (a * r1 - b * r0) / safe, 0.0)
+        w = np.stack([1.0 - u - w2, u, w2], axis=1).clip(0.0, None)
+        w /= np.maximum(w.sum(1, keepdims=True), 1e-12)
+        dist = np.linalg.norm((w[:, :, None] * t).sum(1) - p, axis=1)
+        f = int(np.argmin(dist))
+        for k in range(3):
             rows.append(v)
-            cols.append(int(coarse_tris[f, c]))
-            vals.append(float(w[c]))
+            cols.append(int(coarse_tris[f, k]))
+            vals.append(float(w[f, k]))
     return np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(vals, np.float32)
-
-
-def _project_barycentric(p: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Barycentric weights of the point of triangle ``t (3, 3)`` closest to ``p`` (clamped, normalised)."""
-    e0, e1 = t[1] - t[0], t[2] - t[0]
-    m = np.array([[e0 @ e0, e0 @ e1], [e0 @ e1, e1 @ e1]])
-    rhs = np.array([e0 @ (p - t[0]), e1 @ (p - t[0])])
-    try:
-        uv = np.linalg.solve(m, rhs)
-    except np.linalg.LinAlgError:
-        uv = np.zeros(2)
-    w = np.array([1.0 - uv.sum(), uv[0], uv[1]]).clip(0.0, None)
-    s = w.sum()
-    return w / s if s > 0 else np.array([1.0, 0.0, 0.0])
 
 
 def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:

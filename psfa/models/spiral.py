@@ -30,7 +30,7 @@ class SpiralConv(nn.Module):
 
     def __init__(self, in_channels: int, out_channels: int, spirals: torch.Tensor) -> None:
         super().__init__()
-        self.register_buffer("spirals", spirals.long().reshape(-1), persistent=True)
+        self.register_buffer("spirals", spirals.long().reshape(-1).clone(), persistent=True)
         self.num_vertices, self.length = int(spirals.shape[0]), int(spirals.shape[1])
         self.linear = nn.Linear(in_channels * self.length, out_channels)
 
@@ -54,9 +54,9 @@ class SpiralEncoder(nn.Module):
         convs, downs = [], []
         c_in = in_channels
         for level, c_out in enumerate(config.channels):
-            spirals = torch.as_tensor(hierarchy.levels[level].spirals)
+            spirals = torch.tensor(hierarchy.levels[level].spirals, dtype=torch.long)
             convs.append(SpiralConv(c_in, c_out, spirals))
-            downs.append(torch.as_tensor(hierarchy.down[level]).long())
+            downs.append(torch.tensor(hierarchy.down[level], dtype=torch.long))
             c_in = c_out
         self.convs = nn.ModuleList(convs)
         for k, d in enumerate(downs):

@@ -1,0 +1,41 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+import torch
+
+
+@pytest.fixture(scope="session")
+def topology():
+    from psfa.topology import get_topology
+
+    return get_topology()
+
+
+
+@dataclass
+class FakePairBatch:
+    motion_i: torch.Tensor
+    motion_j: torch.Tensor
+    audio_i: torch.Tensor
+    audio_j: torch.Tensor
+    target_i: torch.Tensor
+    target_j: torch.Tensor
+    subject_i: torch.Tensor
+    subject_j: torch.Tensor
+    same_style: torch.Tensor
+
+
+def fake_batch(b: int = 2, length: int = 28, n: int = 468, d: int = 40, seed: int = 0) -> FakePairBatch:
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    return FakePairBatch(r(b, length, n, 3), r(b, length, n, 3), r(b, length, 16, d), r(b, length, 16, d),
+                         r(b, length, n, 3), r(b, length, n, 3), torch.zeros(b, dtype=torch.long),
+                         torch.ones(b, dtype=torch.long), torch.tensor([True] + [False] * (b - 1)))
+
+
+@pytest.fixture()
+def make_batch():
+    """PairBatch-shaped random tensors (the contract of psfa.data.sampler)."""
+    return fake_batch
