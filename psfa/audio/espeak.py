@@ -2,8 +2,9 @@
 
 The library is initialised in synchronous mode with phoneme events; a synth callback collects the
 samples and the PHONEME / WORD events, whose ``sample`` field gives the exact sample position (at the
-library's 22.05 kHz). libespeak-ng keeps one global state per process, so :func:`get_engine` returns
-one engine per process and the engine serialises calls with a lock.
+library's 22.05 kHz). libespeak-ng keeps one global state per process and carries some of it from
+one utterance to the next; :func:`synth` / :func:`synth_many` run each utterance in a fresh forked
+child so that results are reproducible. :func:`get_engine` (in process) is for phonemisation only.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+import json
+import os
 import threading
 from dataclasses import dataclass
 
@@ -143,3 +146,74 @@ class EspeakEngine:
 def get_engine() -> EspeakEngine:
     """The process-wide engine (libespeak-ng itself is a process-global singleton)."""
     return EspeakEngine()
+
+
+
+def _synth_child(text: str, voice: Voice, out_path: str) -> None:
+    utt = get_engine().synth(text, voice)
+    meta = {"sample_rate": utt.sample_rate, "words": utt.words,
+            "phonemes": [[p.name, p.start, p.end, p.word] for p in utt.phonemes]}
+    with open(out_path + ".tmp", "wb") as f:
+        np.savez(f, audio=utt.audio, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))
+    os.replace(out_path + ".tmp", out_path)
+
+
+def _read_child(out_path: str) -> Utterance:
+    with np.load(out_path, allow_pickle=False) as z:
+        meta = json.loads(bytes(z["meta"]).decode())
+        audio = z["audio"]
+    return Utterance(audio=audio, sample_rate=int(meta["sample_rate"]),
+                     phonemes=[Phoneme(str(n), float(a), float(b), int(w)) for n, a, b, w in meta["phonemes"]],
+                     words=[(str(w), float(t)) for w, t in meta["words"]])
+
+
+def synth(text: str, voice: Voice = Voice()) -> Utterance:
+    """Reproducible speech: see :func:`synth_many`."""
+    return synth_many([(text, voice)])[0]
+
+
+def synth_many(items: list[tuple[str, Voice]], workers: int | None = None) -> list[Utterance]:
+    """Synthesise ``(text, voice)`` pairs, each in a freshly forked child process; results in order.
+
+    libespeak-ng carries state from one utterance to the next (pitch flutter, a ``rand()`` stream), so
+    in one process the same text and voice give slightly different audio (timings differ by well under
+    1 ms) depending on what was spoken before. A child forked from a process that never synthesised
+    starts from the library's initial state, so the output depends on ``(text, voice)`` only. The
+    children run ``workers`` at a time (default: the number of CPUs). POSIX only.
+    """
+    import tempfile
+
+    workers = max(1, workers or os.cpu_count() or 1)
+    get_engine()  # initialise once here (never synthesise here): children inherit a pristine library
+    results: list[Utterance | None] = [None] * len(items)
+    with tempfile.TemporaryDirectory(prefix="psfa-espeak-") as tmp:
+        running: dict[int, int] = {}
+        failures: list[str] = []
+
+        def reap_oldest() -> None:
+            pid = next(iter(running))
+            _, status = os.waitpid(pid, 0)
+            k = running.pop(pid)
+            path = os.path.join(tmp, f"{k}.npz")
+            if os.waitstatus_to_exitcode(status) != 0 or not os.path.exists(path):
+                failures.append(f"{items[k][0][:40]!r} ({items[k][1].name})")
+            else:
+                results[k] = _read_child(path)
+
+        for k, (text, voice) in enumerate(items):
+            while len(running) >= workers:
+                reap_oldest()
+            pid = os.fork()
+            if pid == 0:  # child: synthesise and leave without running any parent cleanup
+                code = 0
+                try:
+                    _synth_child(text, voice, os.path.join(tmp, f"{k}.npz"))
+                except BaseException:  # noqa: BLE001 - reported by the parent through the exit code
+                    code = 1
+                os._exit(code)
+            running[pid] = k
+        while running:
+            reap_oldest()
+    if failures:
+        raise RuntimeError(f"espeak-ng failed on {len(failures)} utterance(s): {', '.join(failures[:3])}")
+    return results  # type: ignore[return-value]

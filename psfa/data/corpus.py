@@ -96,23 +96,30 @@ class Corpus:
 
     def add(self, clip: Clip) -> ClipInfo:
         """Store a clip (replacing one with the same id) and update the index."""
-        if clip.topology != self.topology:
-            raise CorpusError(f"clip topology {clip.topology!r} does not match corpus {self.topology!r}")
+        return self.add_many([clip])[0]
+
+    def add_many(self, clips: list[Clip]) -> list[ClipInfo]:
+        """Store several clips, then rewrite the index once (much faster than ``add`` in a loop)."""
         import io
 
-        buf = io.BytesIO()
-        arrays = {"audio": clip.audio, "displacements": clip.displacements,
-                  "meta": np.frombuffer(json.dumps(clip.meta).encode(), dtype=np.uint8)}
-        if clip.identity is not None:
-            arrays["identity"] = clip.identity
-        np.savez(buf, **arrays)
-        atomic_write_bytes(self.clip_path(clip.clip_id), buf.getvalue())
-        info = ClipInfo(id=clip.clip_id, subject=clip.subject, sentence=clip.sentence,
-                        transcript=clip.transcript, frames=clip.num_frames, source=clip.source)
-        self._by_id[info.id] = info
+        infos = []
+        for clip in clips:
+            if clip.topology != self.topology:
+                raise CorpusError(f"clip topology {clip.topology!r} does not match corpus {self.topology!r}")
+            buf = io.BytesIO()
+            arrays = {"audio": clip.audio, "displacements": clip.displacements,
+                      "meta": np.frombuffer(json.dumps(clip.meta).encode(), dtype=np.uint8)}
+            if clip.identity is not None:
+                arrays["identity"] = clip.identity
+            np.savez(buf, **arrays)
+            atomic_write_bytes(self.clip_path(clip.clip_id), buf.getvalue())
+            info = ClipInfo(id=clip.clip_id, subject=clip.subject, sentence=clip.sentence,
+                            transcript=clip.transcript, frames=clip.num_frames, source=clip.source)
+            self._by_id[info.id] = info
+            infos.append(info)
         self.infos = sorted(self._by_id.values(), key=lambda c: c.id)
         self._write_index()
-        return info
+        return infos
 
     def _write_index(self) -> None:
         atomic_write_json(self.root / "index.json", {

@@ -1,0 +1,77 @@
+"""``psfa corpus synth|info``: make the synthetic multi-subject corpus, describe a corpus folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from psfa.errors import UserError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("corpus", help="synthetic corpus and corpus folders")
+    csub = p.add_subparsers(dest="corpus_command", metavar="ACTION")
+    s = csub.add_parser("synth", help="synthesize a multi-subject corpus (espeak-ng speech + procedural motion)")
+    s.add_argument("--subjects", type=int, default=12, help="number of subjects (default 12)")
+    s.add_argument("--sentences", type=int, default=40, help="sentences per subject (default 40)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", type=Path, required=True, help="new folder to write")
+    s.set_defaults(func=run_synth)
+    i = csub.add_parser("info", help="subjects, clips, minutes, shared sentences and pairs of a corpus")
+    i.add_argument("dir", type=Path)
+    i.set_defaults(func=run_info)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from psfa.data.corpus import CorpusError
+    from psfa.data.sentences import SENTENCES
+    from psfa.data.synth import SynthConfig, synthesize_corpus
+
+    if args.subjects < 1:
+        raise UserError("--subjects must be at least 1")
+    if not 1 <= args.sentences <= len(SENTENCES):
+        raise UserError(f"--sentences must be between 1 and {len(SENTENCES)}")
+    bar = tqdm(total=100, unit="%", desc="speech", disable=not sys.stderr.isatty())
+
+    def progress(stage: str, fraction: float) -> None:
+        bar.set_description(stage)
+        bar.n = int(fraction * 100)
+        bar.refresh()
+
+    try:
+        corpus = synthesize_corpus(args.out, SynthConfig(subjects=args.subjects, sentences=args.sentences,
+                                                         seed=args.seed), progress=progress)
+    except CorpusError as exc:
+        raise UserError(str(exc)) from exc
+    finally:
+        bar.close()
+    sys.stdout.write(f"wrote {len(corpus)} clips ({corpus.minutes:.1f} min) to {corpus.root}\n")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    from psfa.data.corpus import Corpus, CorpusError
+    from psfa.data.pairing import count_pairs
+
+    try:
+        corpus = Corpus(args.dir)
+    except CorpusError as exc:
+        raise UserError(str(exc)) from exc
+    shared, pairs = count_pairs(corpus)
+    per_subject = {s: len(corpus.clips_of(s)) for s in corpus.subjects}
+    lines = [
+        f"corpus    {corpus.root}",
+        f"topology  {corpus.topology}",
+        f"subjects  {len(corpus.subjects)}",
+        f"clips     {len(corpus)}",
+        f"minutes   {corpus.minutes:.1f}",
+        f"shared sentences (2+ subjects)  {shared}",
+        f"cross-subject pairs             {pairs}",
+        "clips per subject: " + ", ".join(f"{s}={n}" for s, n in per_subject.items()),
+    ]
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0

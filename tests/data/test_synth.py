@@ -1,0 +1,99 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from psfa.data.articulation import Style, rig_for
+from psfa.data.synth import (Subject, SynthConfig, assign_sentences, corpus_subjects, random_subject,
+                             render_sentence, restyle, synthesize_corpus)
+from psfa.data.visemes import is_bilabial
+from psfa.topology import get_topology
+
+TEXT = "Bob put a blue bow on the present, maybe by the pump."
+
+
+def _styles(n: int = 6) -> list[Style]:
+    rng = np.random.default_rng(7)
+    return [Style()] + [Style.random(rng) for _ in range(n - 1)]
+
+
+def _bilabial_frames(phonemes) -> list[int]:
+    return [int(round(0.5 * (a + b) * 25)) for n, a, b in phonemes if is_bilabial(n)]
+
+
+def test_lips_close_on_bilabials_in_every_style() -> None:
+    topo = get_topology()
+    for k, style in enumerate(_styles()):
+        r = render_sentence(TEXT, Subject(f"s{k}", style=style), seed=k)
+        frames = _bilabial_frames(r.phonemes)
+        assert len(frames) >= 6
+        gap = topo.lip_gap(topo.template[None] + r.displacements)
+        assert gap[frames].max() < 1.0, (style, gap[frames])
+        assert gap.max() > 4.0  # the mouth does open between them
+        assert np.isfinite(r.displacements).all()
+        assert r.audio.size == 640 * r.displacements.shape[0]
+
+
+def test_styles_differ_where_they_should() -> None:
+    topo = get_topology()
+    rig = rig_for(topo.name)
+    text = "Who would move the blue pool?"
+    small = Subject("a", style=Style(jaw=0.6, protrusion=0.5))
+    big = Subject("b", style=Style(jaw=1.4, protrusion=1.6))
+    ra, rb = render_sentence(text, small, seed=1), render_sentence(text, big, seed=1)
+    assert ra.phonemes == rb.phonemes  # same voice: same timeline, only the style differs
+    chin = topo.landmarks["chin"]
+    lips = topo.regions["lips"]
+    assert rb.displacements[:, chin, 1].min() < 1.8 * ra.displacements[:, chin, 1].min()  # jaw drops further
+    prot_a = ra.displacements[:, lips, 2].max()
+    prot_b = rb.displacements[:, lips, 2].max()
+    assert prot_b > 2.0 * prot_a
+    # the stable region (forehead, nose ridge) never moves
+    assert np.abs(rb.displacements[:, topo.regions["stable"]]).max() < 1e-4
+    # asymmetry: the subject's left side moves more
+    left = Subject("c", style=Style(asymmetry=0.3))
+    rl = render_sentence(text, left, seed=1)
+    x = rig.template[:, 0] - rig.centre[0]
+    mag = np.linalg.norm(rl.displacements, axis=2).mean(0)
+    assert mag[x > 10].mean() > 1.1 * mag[x < -10].mean()
+
+
+def test_swap_ground_truth_equals_direct_render(small_corpus) -> None:
+    subjects = corpus_subjects(small_corpus)
+    clip = small_corpus.load(small_corpus.infos[0].id)
+    p = subjects[clip.subject]
+    q = next(s for s in subjects.values() if s.id != p.id)
+    swapped = restyle(clip, q.style)
+    direct = render_sentence(clip.transcript, Subject("x", voice=p.voice, style=q.style), seed=clip.meta["seed"])
+    assert np.array_equal(swapped, direct.displacements)
+    assert np.array_equal(restyle(clip, p.style), clip.displacements)  # own style reproduces the clip
+    assert np.abs(swapped - clip.displacements).max() > 1.0
+
+
+def test_corpus_is_deterministic_by_seed(tmp_path, small_corpus) -> None:
+    again = synthesize_corpus(tmp_path / "again", SynthConfig(subjects=3, sentences=6, seed=0))
+    assert [c.id for c in again.infos] == [c.id for c in small_corpus.infos]
+    for info in small_corpus.infos[:4]:
+        a, b = small_corpus.load(info.id), again.load(info.id)
+        assert np.array_equal(a.audio, b.audio) and np.array_equal(a.displacements, b.displacements)
+    other = synthesize_corpus(tmp_path / "other", SynthConfig(subjects=3, sentences=6, seed=1))
+    assert corpus_subjects(other) != corpus_subjects(small_corpus)
+    with pytest.raises(ValueError, match="already holds"):
+        synthesize_corpus(tmp_path / "again", SynthConfig(subjects=3, sentences=6, seed=0))
+
+
+def test_sentence_assignment_like_vocaset() -> None:
+    plan = assign_sentences(12, 40, np.random.default_rng(0))
+    assert all(len(p) == 40 and len(set(p)) == 40 for p in plan)
+    counts = np.bincount(np.concatenate(plan))
+    assert (counts == 12).sum() == 5  # shared by everyone
+    shared = counts[(counts > 0) & (counts < 12)]
+    assert ((shared >= 3) & (shared <= 5)).mean() > 0.8
+
+
+def test_subject_profiles_vary() -> None:
+    rng = np.random.default_rng(0)
+    subs = [random_subject(f"s{k}", rng, k) for k in range(4)]
+    assert len({s.voice.name for s in subs}) == 4
+    assert len({s.style for s in subs}) == 4
+    assert Subject.from_dict(subs[0].to_dict()) == subs[0]
