@@ -125,9 +125,10 @@ def _login(request: Request, area: str, api_key: str, csrf_token: str, next_url:
         return _login_page(request, area, "The form expired; please try again.", 403, next_url)
     row = lookup_key(request.app.state.registry, api_key.strip()) if api_key else None
     if row is None:
-        return _login_page(request, area, "That API key is not valid.", 401, next_url)
+        # a re-displayed form, not an API answer: 200 keeps the browser console clean
+        return _login_page(request, area, "That API key is not valid.", 200, next_url)
     if area == "admin" and not row.is_admin:
-        return _login_page(request, area, "That key is not an admin key. Tenants sign in at /app.", 403, next_url)
+        return _login_page(request, area, "That key is not an admin key. Tenants sign in at /app.", 200, next_url)
     resp = RedirectResponse(_safe_next(next_url, area), status_code=303)
     issue_session(resp, row, request.app.state.settings)
     resp.delete_cookie(LOGIN_CSRF_COOKIE, path="/")
