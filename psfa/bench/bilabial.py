@@ -1,0 +1,96 @@
+"""Bilabial segments (/p b m/) of speech by forced alignment with pocketsphinx.
+
+The aligner needs the transcript. Words missing from pocketsphinx's dictionary are dropped (the
+alignment then skips them as noise); when nothing can be aligned an empty list comes back.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+#: CMU phone set names of the bilabial consonants.
+BILABIALS = ("P", "B", "M")
+
+
+@dataclass(frozen=True)
+class PhoneSegment:
+    """One aligned phone: CMU name, start and end in seconds."""
+
+    phone: str
+    start: float
+    end: float
+
+    def frames(self, fps: float = 25.0, num_frames: int | None = None) -> tuple[int, int]:
+        """Video frames ``[a, b)`` that overlap the segment (at least one frame)."""
+        a = int(np.floor(self.start * fps))
+        b = max(a + 1, int(np.ceil(self.end * fps)))
+        if num_frames is not None:
+            a, b = min(a, num_frames - 1), min(b, num_frames)
+        return a, b
+
+
+def _dictionary_words(decoder, text: str) -> list[str]:
+    words = [w for w in re.sub(r"[^a-z' ]+", " ", text.lower()).split() if w.strip("'")]
+    kept = [w for w in words if decoder.lookup_word(w) is not None]
+    if len(kept) < len(words):
+        log.debug("forced alignment drops %d out-of-dictionary words", len(words) - len(kept))
+    return kept
+
+
+def align_phones(audio: np.ndarray, transcript: str, sample_rate: int = 16000) -> list[PhoneSegment]:
+    """Forced-align ``audio (S,)`` 16 kHz against ``transcript``; every phone with its time span."""
+    from pocketsphinx import Decoder
+
+    if sample_rate != 16000:
+        raise ValueError("pocketsphinx's en-us model needs 16 kHz audio")
+    pcm = (np.clip(np.asarray(audio, np.float32), -1.0, 1.0) * 32767).astype(np.int16).tobytes()
+    alignment = None
+    # the default beams first; wide beams without filler words when the grammar cannot be matched
+    for options in ({}, {"beam": 1e-100, "pbeam": 1e-100, "wbeam": 1e-80, "fsgusefiller": False}):
+        decoder = Decoder(samprate=16000, bestpath=False, loglevel="FATAL", **options)
+        words = _dictionary_words(decoder, transcript)
+        if not words:
+            return []
+        alignment = _run_alignment(decoder, words, pcm)
+        if alignment is not None:
+            break
+    if alignment is None:
+        log.warning("forced alignment found no path through the transcript")
+        return []
+    out = []
+    for word in alignment:
+        for phone in word:
+            name = re.sub(r"\(.*\)$", "", phone.name)
+            if name in ("SIL", "+NSN+", "+SPN+") or name.startswith("+"):
+                continue
+            out.append(PhoneSegment(name, phone.start / 100.0, (phone.start + phone.duration) / 100.0))
+    return out
+
+
+def _run_alignment(decoder, words: list[str], pcm: bytes):
+    try:
+        decoder.set_align_text(" ".join(words))
+        decoder.start_utt()
+        decoder.process_raw(pcm, full_utt=True)
+        decoder.end_utt()
+        if decoder.hyp() is None:
+            return None
+        decoder.set_alignment()
+        decoder.start_utt()
+        decoder.process_raw(pcm, full_utt=True)
+        decoder.end_utt()
+        return decoder.get_alignment()
+    except (RuntimeError, ValueError) as exc:
+        log.debug("alignment pass failed: %s", exc)
+        return None
+
+
+def bilabial_segments(phones: list[PhoneSegment]) -> list[PhoneSegment]:
+    """The /p b m/ segments of an alignment."""
+    return [p for p in phones if p.phone in BILABIALS]

@@ -1,0 +1,140 @@
+"""Typed configurations of the benchmark protocols, with the ``default`` / ``quick`` / ``tiny`` sizes.
+
+``default`` is what ``psfa bench quality`` / ``speed`` run (about 30 minutes each on the 2-core
+development machine); ``quick`` is the CI size (under 5 minutes); ``tiny`` only proves the code path
+(tests).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+from psfa.errors import UserError
+
+#: Every variant the quality benchmark can train: the method and the paper's ablations.
+ALL_VARIANTS = ("full", "baseline", "naive-style-encoder", "style-embedding", "no-swap", "no-pq", "no-cycle",
+                "no-two-pass")
+#: The four the paper compares on real subjects (its Table 6 ordering).
+REAL_VARIANTS = ("full", "style-embedding", "baseline", "naive-style-encoder")
+
+SIZES = ("default", "quick", "tiny")
+
+
+@dataclass(frozen=True)
+class TrainBudget:
+    """How each variant is trained: a preset's network, capped by steps and seconds.
+
+    ``baseline`` trains one model per subject on that subject's data only; each gets
+    ``1 / subjects`` of the budget (the same number of passes over each clip as a shared model).
+    """
+
+    preset: str = "base"
+    max_steps: int = 400
+    max_seconds: float = 150.0
+    batch_pairs: int = 8
+    lr: float | None = None
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class SyntheticQualityConfig:
+    """The quality protocol on a generated corpus with exact style-swap ground truth."""
+
+    subjects: int = 6
+    sentences: int = 12
+    heldout: int = 2
+    """Sentences held out per subject (never trained on; every metric is measured on them)."""
+    corpus_seed: int = 0
+    variants: tuple[str, ...] = ALL_VARIANTS
+    budget: TrainBudget = field(default_factory=TrainBudget)
+    size: str = "default"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class RealQualityConfig:
+    """The quality protocol on a real person's clips (tracked, trained with auxiliary corpora)."""
+
+    variants: tuple[str, ...] = REAL_VARIANTS
+    budget: TrainBudget = field(default_factory=lambda: TrainBudget(max_steps=400, max_seconds=180.0))
+    synthetic_subjects: int = 4
+    """The synthetic auxiliary corpus (what the service replays when no operator corpus is set)."""
+    synthetic_sentences: int = 5
+    render_size: int = 256
+    render_seconds: float = 10.0
+    """Length of the side-by-side MP4 per person (the first validation seconds)."""
+    size: str = "default"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class SpeedConfig:
+    """The speed protocol: how long each measurement runs."""
+
+    audio_seconds: float = 60.0
+    """Length of the speech the inference measurements animate."""
+    repeats: int = 3
+    chunk: int = 20
+    presets: tuple[str, ...] = ("fast", "paper")
+    topics: tuple[str, ...] = ("corpus_audio", "tracking", "method", "outputs", "service")
+    """Per-topic benchmarks (``psfa/bench/<topic>.py``) to run and merge."""
+    size: str = "default"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _check_size(size: str) -> None:
+    if size not in SIZES:
+        raise UserError(f"unknown benchmark size {size!r}; one of {', '.join(SIZES)}")
+
+
+def synthetic_config(size: str = "default", variants: tuple[str, ...] | None = None) -> SyntheticQualityConfig:
+    _check_size(size)
+    cfg = SyntheticQualityConfig(size=size)
+    if size == "quick":
+        cfg = replace(cfg, subjects=3, sentences=6, heldout=1,
+                      budget=TrainBudget(preset="tiny", max_steps=30, max_seconds=12.0, batch_pairs=4, lr=1e-3))
+    elif size == "tiny":
+        cfg = replace(cfg, subjects=2, sentences=3, heldout=1,
+                      budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=5.0, batch_pairs=2, lr=1e-3))
+    if variants:
+        cfg = replace(cfg, variants=check_variants(variants))
+    return cfg
+
+
+def real_config(size: str = "default", variants: tuple[str, ...] | None = None) -> RealQualityConfig:
+    _check_size(size)
+    cfg = RealQualityConfig(size=size)
+    if size == "quick":
+        cfg = replace(cfg, budget=TrainBudget(preset="tiny", max_steps=30, max_seconds=15.0, batch_pairs=4, lr=1e-3),
+                      synthetic_subjects=2, synthetic_sentences=3, render_seconds=4.0, render_size=128)
+    elif size == "tiny":
+        cfg = replace(cfg, budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=5.0, batch_pairs=2, lr=1e-3),
+                      synthetic_subjects=2, synthetic_sentences=2, render_seconds=1.0, render_size=64)
+    if variants:
+        cfg = replace(cfg, variants=check_variants(variants))
+    return cfg
+
+
+def speed_config(size: str = "default") -> SpeedConfig:
+    _check_size(size)
+    if size == "quick":
+        return SpeedConfig(audio_seconds=10.0, repeats=2, size=size)
+    if size == "tiny":
+        return SpeedConfig(audio_seconds=2.0, repeats=1, presets=("tiny",), topics=(), size=size)
+    return SpeedConfig()
+
+
+def check_variants(names) -> tuple[str, ...]:
+    out = tuple(n.strip() for n in names if n.strip())
+    bad = [n for n in out if n not in ALL_VARIANTS]
+    if bad:
+        raise UserError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(ALL_VARIANTS)}")
+    if not out:
+        raise UserError("no variants given")
+    return out

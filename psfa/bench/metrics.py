@@ -1,0 +1,145 @@
+"""Quality metrics: AVD-L / AVD-F, lip closure on bilabial segments, style identification.
+
+All distances are in mm. Arrays follow the project's layout: motion ``(T, N, 3)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from psfa.topology import Topology
+
+
+def _common(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = min(len(pred), len(gt))
+    if t == 0:
+        raise ValueError("empty sequences")
+    return np.asarray(pred[:t], np.float32), np.asarray(gt[:t], np.float32)
+
+
+def vertex_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``(T, N)`` per-vertex L2 distance (mm) over the common frames of ``pred`` and ``gt``."""
+    p, g = _common(pred, gt)
+    return np.linalg.norm(p - g, axis=-1)
+
+
+def avd(pred: np.ndarray, gt: np.ndarray, vertices: np.ndarray) -> float:
+    """Average vertex distance (mm) over ``vertices`` and all frames (the paper's AVD)."""
+    return float(vertex_errors(pred, gt)[:, vertices].mean())
+
+
+@dataclass
+class RegionErrors:
+    """AVD-L (lips) and AVD-F (face without eyes) in mm, and the number of frames they average."""
+
+    avd_l: float
+    avd_f: float
+    frames: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def region_errors(pred: np.ndarray, gt: np.ndarray, topology: Topology) -> RegionErrors:
+    err = vertex_errors(pred, gt)
+    return RegionErrors(float(err[:, topology.regions["lips"]].mean()),
+                        float(err[:, topology.regions["face"]].mean()), int(err.shape[0]))
+
+
+def pooled(errors: list[RegionErrors]) -> RegionErrors:
+    """Frame-weighted mean of per-clip errors (= the average over all validation frames)."""
+    frames = sum(e.frames for e in errors)
+    if frames == 0:
+        return RegionErrors(float("nan"), float("nan"), 0)
+    return RegionErrors(sum(e.avd_l * e.frames for e in errors) / frames,
+                        sum(e.avd_f * e.frames for e in errors) / frames, frames)
+
+
+def lip_gap(displacements: np.ndarray, identity: np.ndarray, topology: Topology) -> np.ndarray:
+    """Inner-lip gap ``(T,)`` mm of ``identity + displacements`` (about 0 when the lips touch)."""
+    return topology.lip_gap(np.asarray(identity, np.float32)[None] + np.asarray(displacements, np.float32))
+
+
+# Bilabial closure -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClosureThreshold:
+    """The gap below which lips count as closed, and the two levels it is derived from.
+
+    ``closed_mm``: median over bilabial segments of the ground truth's minimum gap (how far apart the
+    tracked lips are when the speaker closes them); ``open_mm``: median ground-truth gap over all
+    frames (the typical gap of running speech). The threshold is their midpoint: a closure is a gap
+    nearer the closed level than the open one.
+    """
+
+    threshold_mm: float
+    closed_mm: float
+    open_mm: float
+    segments: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def closure_threshold(gt_gaps: list[np.ndarray], segments: list[list[tuple[int, int]]]) -> ClosureThreshold:
+    """Derive the closure threshold from ground-truth gaps ``(T,)`` and their bilabial frame spans."""
+    minima = [float(g[a:b].min()) for g, segs in zip(gt_gaps, segments) for a, b in segs if b > a]
+    all_frames = np.concatenate([np.asarray(g, np.float32) for g in gt_gaps]) if gt_gaps else np.zeros(0)
+    if not minima or all_frames.size == 0:
+        return ClosureThreshold(float("nan"), float("nan"), float("nan"), 0)
+    closed = float(np.median(minima))
+    open_ = float(np.median(all_frames))
+    return ClosureThreshold(closed + 0.5 * (open_ - closed), closed, open_, len(minima))
+
+
+@dataclass
+class ClosureResult:
+    """Bilabial closure over all segments: gap error and closure recall."""
+
+    segments: int
+    gap_error_mm: float
+    """Mean |min gap of prediction - min gap of ground truth| over the segments."""
+    gt_closures: int
+    """Segments where the ground truth closes (min gap < threshold)."""
+    recall: float
+    """Fraction of ground-truth closures where the prediction closes too."""
+    pred_min_gap_mm: float
+    gt_min_gap_mm: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def closure_metrics(pred_gaps: list[np.ndarray], gt_gaps: list[np.ndarray], segments: list[list[tuple[int, int]]],
+                    threshold_mm: float) -> ClosureResult:
+    """Compare the minimum gap of prediction and ground truth within every bilabial frame span."""
+    mp, mg = [], []
+    for p, g, segs in zip(pred_gaps, gt_gaps, segments):
+        t = min(len(p), len(g))
+        for a, b in segs:
+            b = min(b, t)
+            if b <= a:
+                continue
+            mp.append(float(np.min(p[a:b])))
+            mg.append(float(np.min(g[a:b])))
+    if not mp:
+        nan = float("nan")
+        return ClosureResult(0, nan, 0, nan, nan, nan)
+    mp_a, mg_a = np.array(mp), np.array(mg)
+    closed = mg_a < threshold_mm
+    recall = float((mp_a[closed] < threshold_mm).mean()) if closed.any() else float("nan")
+    return ClosureResult(len(mp), float(np.abs(mp_a - mg_a).mean()), int(closed.sum()), recall,
+                         float(mp_a.mean()), float(mg_a.mean()))
+
+
+# Style identification ---------------------------------------------------------------------------
+def nearest_style_accuracy(codes: np.ndarray, labels: list[str], references: dict[str, np.ndarray]) -> float:
+    """Fraction of ``codes (K, S)`` whose nearest reference code (L2) belongs to their own label."""
+    if len(codes) == 0 or not references:
+        return float("nan")
+    names = sorted(references)
+    refs = np.stack([np.asarray(references[n], np.float32) for n in names])
+    d = np.linalg.norm(np.asarray(codes, np.float32)[:, None] - refs[None], axis=-1)
+    guess = [names[i] for i in d.argmin(axis=1)]
+    return float(np.mean([g == y for g, y in zip(guess, labels)]))

@@ -1,0 +1,121 @@
+"""Network speed: FLOPs per output frame, achieved / peak FLOP/s, real-time factors, chunked vs naive.
+
+Measured on a randomly initialised network of each preset (speed does not depend on the weights)
+on the default topology. Timings are medians over repeats.
+"""
+
+from __future__ import annotations
+
+import logging
+import statistics
+import time
+
+import numpy as np
+import torch
+
+log = logging.getLogger(__name__)
+
+FPS = 25.0
+
+
+def _median_seconds(fn, repeats: int) -> float:
+    fn()  # warm up (allocations, oneDNN kernels)
+    out = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def build_network(preset: str, featurizer: str = "logmel"):
+    """A randomly initialised model of ``preset`` on the default topology, and its featurizer."""
+    from dataclasses import replace
+
+    from psfa.audio.features import get_featurizer
+    from psfa.models.joint import build_model
+    from psfa.topology import get_topology
+    from psfa.training.presets import get_preset
+
+    cfg = get_preset(preset)
+    feat = get_featurizer(cfg.featurizer or featurizer)
+    mc = cfg.model
+    if mc.audio.feature_dim != feat.dim:
+        mc = replace(mc, audio=replace(mc.audio, feature_dim=feat.dim))
+    if mc.decomposition.style_mode == "embedding":
+        mc = replace(mc, decomposition=replace(mc.decomposition, num_subjects=1))
+    torch.manual_seed(0)
+    topo = get_topology()
+    model = build_model(mc, topo.template, topo.triangles).eval()
+    return model, feat
+
+
+def test_audio(seconds: float, seed: int = 0) -> np.ndarray:
+    """Speech-like test signal (voiced harmonics with a syllable envelope), 16 kHz."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * 16000)) / 16000.0
+    f0 = 120 + 20 * np.sin(2 * np.pi * 0.5 * t)
+    phase = 2 * np.pi * np.cumsum(f0) / 16000.0
+    voiced = sum(np.sin(k * phase) / k for k in range(1, 8))
+    env = 0.5 * (1 + np.sin(2 * np.pi * 4.0 * t)) ** 2
+    return (0.1 * voiced * env + 0.005 * rng.standard_normal(t.size)).astype(np.float32)
+
+
+def flops_per_frame(model, windows: np.ndarray, style, silence) -> float:
+    """FLOPs (multiply-add = 2) of whole-sequence generation, divided by the output frames."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from psfa.inference.generate import generate
+
+    with FlopCounterMode(display=False) as counter:
+        generate(model, windows, style, silence)
+    return counter.get_total_flops() / len(windows)
+
+
+def naive_frame(model, windows_t: np.ndarray, style) -> np.ndarray:
+    """Per-window recompute: the 9 audio windows ending at frame t through E_A, decode 1 frame."""
+    with torch.no_grad():
+        codes = model.audio(torch.as_tensor(windows_t[None]))
+        s = None if style is None else torch.as_tensor(style)[None]
+        return model.decomposition.decode(codes, s)[0, -1].numpy()
+
+
+def measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float) -> dict:
+    from psfa.inference.generate import StreamingDecoder, audio_to_windows, generate
+
+    model, feat = build_network(preset)
+    torch.set_grad_enabled(False)
+    style = (np.zeros(model.config.decomposition.style_dim, np.float32)
+             if model.decomposition.has_style else None)
+    audio = test_audio(seconds)
+    windows, frames = audio_to_windows(audio, feat)
+    t_feat = _median_seconds(lambda: audio_to_windows(audio, feat), repeats)
+    t_net = _median_seconds(lambda: generate(model, windows, style, feat.silence), repeats)
+    fpf = flops_per_frame(model, windows, style, feat.silence)
+
+    def chunked():
+        stream = StreamingDecoder(model, style, feat.silence)
+        for k in range(0, frames, chunk):
+            stream.push(windows[k:k + chunk])
+
+    t_chunk = _median_seconds(chunked, repeats)
+    # naive: every output frame recomputes its receptive field (H + 1 windows); timed on a sample
+    h = model.history
+    padded = np.concatenate([np.repeat(feat.silence[None, None], h, 0).repeat(windows.shape[1], 1), windows])
+    sample = min(frames, 100)
+    t_naive = _median_seconds(lambda: [naive_frame(model, padded[t:t + h + 1], style) for t in range(sample)],
+                              max(1, repeats - 1)) * frames / sample
+    achieved = fpf * frames / t_net
+    return {
+        "preset": preset, "parameters": int(sum(p.numel() for p in model.parameters())),
+        "audio_seconds": seconds, "frames": frames, "threads": torch.get_num_threads(),
+        "flops_per_frame": fpf, "achieved_flops": achieved, "peak_matmul_flops": peak_flops,
+        "achieved_to_peak": achieved / peak_flops if peak_flops else float("nan"),
+        "network_rtf": seconds / t_net,
+        "end_to_end_rtf": seconds / (t_net + t_feat),
+        "features_rtf": seconds / t_feat,
+        "chunked_rtf": seconds / t_chunk, "chunk_frames": chunk,
+        "naive_rtf": seconds / t_naive,
+        "chunked_vs_naive_gain": t_naive / t_chunk,
+        "chunk_latency_ms": 1000 * t_chunk / max(1, -(-frames // chunk)),
+    }

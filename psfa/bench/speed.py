@@ -1,0 +1,82 @@
+"""``psfa bench speed``: the per-topic speed suites plus the network against the compute bound.
+
+Per-topic suites (``psfa/bench/<topic>.py`` with ``run(out_dir, quick) -> dict``, owned by each
+package's engineers) measure tracking, training / personalisation, rendering and the API; this module
+runs them, adds the network measurements of :mod:`psfa.bench.network`, and writes ``results.json``,
+``report.md`` and a plot.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import time
+import traceback
+from pathlib import Path
+from typing import Callable
+
+from psfa.bench.config import SpeedConfig
+from psfa.bench.report import write_markdown, write_results
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, float], None]
+
+
+def run_topic(topic: str, out_dir: Path, quick: bool) -> dict:
+    """Run ``psfa.bench.<topic>.run``; a missing or failing suite is recorded, not raised."""
+    try:
+        module = importlib.import_module(f"psfa.bench.{topic}")
+    except ImportError as exc:
+        return {"status": "missing", "error": f"psfa.bench.{topic} is not available ({exc})"}
+    if not hasattr(module, "run"):
+        return {"status": "missing", "error": f"psfa.bench.{topic} has no run(out_dir, quick)"}
+    t0 = time.perf_counter()
+    try:
+        figures = module.run(out_dir, quick)
+    except Exception as exc:  # a broken suite must not hide the others' figures
+        log.warning("speed suite %s failed: %s", topic, exc)
+        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                "traceback": traceback.format_exc(limit=4), "seconds": round(time.perf_counter() - t0, 1)}
+    return {"status": "ok", "seconds": round(time.perf_counter() - t0, 1),
+            "figures": figures if isinstance(figures, dict) else {"value": figures}}
+
+
+def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None) -> dict:
+    from psfa.bench import plots
+    from psfa.bench.machine import describe, peak_matmul_flops
+    from psfa.bench.network import measure_network
+    from psfa.bench.speed_report import headline_rows, speed_markdown
+
+    report = progress or (lambda stage, fraction: None)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results: dict = {"kind": "speed", "machine": describe(), "config": cfg.to_dict(),
+                     "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    report("peak matmul", 0.0)
+    peak = peak_matmul_flops()
+    results["peak_matmul_flops"] = peak
+    results["network"] = {}
+    steps = len(cfg.presets) + len(cfg.topics)
+    for k, preset in enumerate(cfg.presets):
+        report(f"network {preset}", k / max(1, steps))
+        results["network"][preset] = measure_network(preset, cfg.audio_seconds, cfg.repeats, cfg.chunk, peak)
+    results["topics"] = {}
+    for k, topic in enumerate(cfg.topics):
+        report(f"suite {topic}", (len(cfg.presets) + k) / max(1, steps))
+        results["topics"][topic] = run_topic(topic, out_dir / topic, cfg.size != "default")
+    results["machine_after"] = {"load_average_1m": describe()["load_average_1m"]}
+    rows = headline_rows(results)
+    files = {}
+    rtf = [(label, val) for label, val, unit in rows if unit == "x real time" and isinstance(val, (int, float))
+           and val > 0]
+    if rtf:
+        files["rtf"] = plots.speed_bars(rtf, out_dir / "speed_rtf.png", "Real-time factors (higher is faster)",
+                                        "x real time (log)").name
+    results["files"] = files
+    results["seconds"] = round(time.perf_counter() - t0, 1)
+    write_results(out_dir / "results.json", results)
+    write_markdown(out_dir / "report.md", speed_markdown(results))
+    report("done", 1.0)
+    return results

@@ -1,0 +1,71 @@
+"""The Markdown report of ``psfa bench speed`` (every figure comes from the results it is given)."""
+
+from __future__ import annotations
+
+from psfa.bench.machine import markdown_header
+from psfa.bench.report import fmt, table
+
+
+def _flatten(d, prefix: str = "") -> list[tuple[str, object]]:
+    out = []
+    if isinstance(d, dict):
+        for k, v in d.items():
+            if k in ("machine", "traceback"):
+                continue
+            out += _flatten(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(d, (int, float)) and not isinstance(d, bool):
+        out.append((prefix, d))
+    return out
+
+
+def headline_rows(results: dict) -> list[tuple[str, object, str]]:
+    """(what, value, unit) rows of the network measurements, in the order the issue lists them."""
+    rows: list[tuple[str, object, str]] = []
+    for preset, n in results.get("network", {}).items():
+        rows += [
+            (f"network alone, `{preset}`", n["network_rtf"], "x real time"),
+            (f"end to end incl. log-mel features, `{preset}`", n["end_to_end_rtf"], "x real time"),
+            (f"causal chunks of {n['chunk_frames']} frames, `{preset}`", n["chunked_rtf"], "x real time"),
+            (f"naive per-window recompute, `{preset}`", n["naive_rtf"], "x real time"),
+            (f"chunked / naive gain, `{preset}`", n["chunked_vs_naive_gain"], "x"),
+            (f"FLOPs per output frame, `{preset}`", n["flops_per_frame"], "FLOP"),
+            (f"achieved FLOP/s, `{preset}`", n["achieved_flops"], "FLOP/s"),
+            (f"achieved / peak matmul FLOP/s, `{preset}`", n["achieved_to_peak"], "ratio"),
+        ]
+    return rows
+
+
+def speed_markdown(results: dict) -> str:
+    m = results["machine"]
+    lines = ["# Speed benchmark", "", markdown_header(m), "",
+             f"Written by `psfa bench speed` (size `{results['config']['size']}`) on {results['started']} in "
+             f"{fmt(results['seconds'], 0)} s; load average {fmt(results['machine_after']['load_average_1m'], 2)} at "
+             "the end. Measured peak matmul rate (1024x1024 float32 sgemm, median): "
+             f"{fmt(results['peak_matmul_flops'] / 1e9, 1)} GFLOP/s. Every figure below was measured by this run "
+             "(`results.json` beside this file).", "",
+             "## Network (randomly initialised, default topology)", "",
+             f"Speech of {fmt(results['config']['audio_seconds'], 0)} s; medians of {results['config']['repeats']} "
+             "repeats. *Naive* recomputes, for every output frame, the audio encoder over its 9-frame receptive "
+             "field and the decoder over it (what a server without the causal cache would do per new frame); "
+             "*causal chunks* keep the last 8 audio codes between chunks (identical output).", ""]
+    rows = headline_rows(results)
+    lines.append(table(["measurement", "value", "unit"], [[a, b, c] for a, b, c in rows]))
+    lines += ["", "FLOPs are counted with `torch.utils.flop_counter` (a multiply-add = 2 FLOPs) over whole-sequence "
+              "generation. The achieved/peak ratio is low because the network is many small matmuls (16 tokens x "
+              "64 channels) whose cost is dominated by memory traffic and per-op overhead, not arithmetic.", ""]
+    if "rtf" in results.get("files", {}):
+        lines += [f"![real-time factors]({results['files']['rtf']})", ""]
+    lines += ["## Per-topic suites", ""]
+    if not results.get("topics"):
+        lines.append("None run at this size.")
+    for topic, res in results.get("topics", {}).items():
+        lines += [f"### {topic}", ""]
+        if res["status"] != "ok":
+            lines += [f"Not measured: {res['status']} ({res.get('error', '')}).", ""]
+            continue
+        flat = _flatten(res["figures"])
+        lines.append(f"Took {fmt(res['seconds'], 0)} s.")
+        lines.append("")
+        lines.append(table(["figure", "value"], [[k, v] for k, v in flat]) if flat else "(no numeric figures)")
+        lines.append("")
+    return "\n".join(lines)
