@@ -1,0 +1,166 @@
+"""Training batches of the paper: pairs of 28-frame windows (8 history + 20), hop 5.
+
+Each epoch visits every window once as the first member ``i`` of a pair, in random order. Its partner
+``j`` is a DTW-aligned recording of the same sentence by another subject when one exists
+(``same_style`` False; ``target_i`` = the partner's motion resampled onto i's timeline, ``target_j`` =
+i's motion on j's timeline), else another window of the same subject (``same_style`` True; targets
+are the inputs themselves). Alignments come from :class:`psfa.data.pairing.AlignmentCache` (DTW on
+log-mel frames, whatever featurizer the batches use).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+import torch
+
+from psfa.audio.features import Featurizer, LogMel, corpus_features
+from psfa.audio.windows import audio_windows
+from psfa.data.corpus import Corpus, CorpusError
+from psfa.data.dtw import warp
+from psfa.data.pairing import AlignmentCache, ClipRef, clip_refs, peer_groups
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PairBatch:
+    """A batch of B window pairs, L = history + window frames.
+
+    Attributes:
+        motion_i, motion_j: ``(B, L, N, 3)`` float32 displacements in mm.
+        audio_i, audio_j: ``(B, L, 16, D)`` float32 feature windows.
+        target_i, target_j: ``(B, L, N, 3)``: i's sentence in j's style on i's timeline (and vice
+            versa); equal to ``motion_i`` / ``motion_j`` where ``same_style``.
+        subject_i, subject_j: ``(B,)`` int64 indices into ``PairSampler.subjects``.
+        same_style: ``(B,)`` bool.
+    """
+
+    motion_i: torch.Tensor
+    motion_j: torch.Tensor
+    audio_i: torch.Tensor
+    audio_j: torch.Tensor
+    target_i: torch.Tensor
+    target_j: torch.Tensor
+    subject_i: torch.Tensor
+    subject_j: torch.Tensor
+    same_style: torch.Tensor
+
+    def to(self, device: torch.device | str) -> "PairBatch":
+        return PairBatch(**{k: v.to(device) for k, v in vars(self).items()})
+
+
+class PairSampler:
+    """Iterate :class:`PairBatch` es over one or more corpora of one topology.
+
+    Args:
+        corpora: the corpora (their subjects are pooled by id).
+        featurizer: audio features for ``audio_i`` / ``audio_j`` (cached in each corpus).
+        batch_pairs: B, pairs per batch.
+        window, history, hop: sub-sequence length, extra history frames, hop between window starts.
+        seed: epoch e shuffles with ``default_rng([seed, e])``.
+        subjects: subject ids to use, in this order (default: all, sorted).
+        width: feature frames per audio window (16 in the paper).
+    """
+
+    def __init__(self, corpora: list[Corpus], featurizer: Featurizer, batch_pairs: int, window: int = 20,
+                 history: int = 8, hop: int = 5, seed: int = 0, subjects: list[str] | None = None,
+                 width: int = 16) -> None:
+        if not corpora:
+            raise CorpusError("PairSampler needs at least one corpus")
+        if len({c.topology for c in corpora}) > 1:
+            raise CorpusError(f"corpora mix topologies: {sorted({c.topology for c in corpora})}")
+        if batch_pairs < 1 or window < 1 or history < 0 or hop < 1:
+            raise ValueError("batch_pairs, window and hop must be positive and history >= 0")
+        self.corpora = list(corpora)
+        self.featurizer = featurizer
+        self.batch_pairs = batch_pairs
+        self.length = window + history
+        self.hop = hop
+        self.seed = seed
+        self.width = width
+        self.epoch = 0
+        refs = clip_refs(self.corpora)
+        available = sorted({r.subject for r in refs})
+        self.subjects = list(subjects) if subjects is not None else available
+        missing = sorted(set(self.subjects) - set(available))
+        if missing:
+            raise CorpusError(f"subjects not in the corpora: {missing}")
+        keep = set(self.subjects)
+        short = [r.id for r in refs if r.subject in keep and r.frames < self.length]
+        if short:
+            log.warning("skipping %d clips shorter than %d frames", len(short), self.length)
+        self.refs: list[ClipRef] = [r for r in refs if r.subject in keep and r.frames >= self.length]
+        if not self.refs:
+            raise CorpusError(f"no clip of {self.length}+ frames for the chosen subjects")
+        self.windows: list[tuple[int, int]] = [(k, s) for k, r in enumerate(self.refs)
+                                               for s in range(0, r.frames - self.length + 1, hop)]
+        self._subject_index = {s: k for k, s in enumerate(self.subjects)}
+        self._windows_of: dict[str, list[int]] = {}
+        for w, (k, _) in enumerate(self.windows):
+            self._windows_of.setdefault(self.refs[k].subject, []).append(w)
+        self.peers = peer_groups(self.refs)
+        self.alignments = AlignmentCache(self.corpora, LogMel())
+        self._motion: dict[int, np.ndarray] = {}
+        self._features: dict[int, np.ndarray] = {}
+
+    # Data ---------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return -(-len(self.windows) // self.batch_pairs)
+
+    @property
+    def num_pairs_with_peers(self) -> int:
+        return sum(1 for k, _ in self.windows if k in self.peers)
+
+    def motion(self, k: int) -> np.ndarray:
+        if k not in self._motion:
+            r = self.refs[k]
+            self._motion[k] = self.corpora[r.corpus].load(r.id).displacements
+        return self._motion[k]
+
+    def features(self, k: int) -> np.ndarray:
+        if k not in self._features:
+            r = self.refs[k]
+            self._features[k] = corpus_features(self.corpora[r.corpus], r.id, self.featurizer)
+        return self._features[k]
+
+    def _audio(self, k: int, start: int) -> np.ndarray:
+        return audio_windows(self.features(k), self.length, self.featurizer.silence, width=self.width,
+                             first_frame=start, feature_fps=self.featurizer.fps)
+
+    def _pair(self, w: int, rng: np.random.Generator) -> tuple:
+        k, s = self.windows[w]
+        L = self.length
+        m_i = self.motion(k)[s:s + L]
+        if k in self.peers:
+            d = int(self.peers[k][int(rng.integers(len(self.peers[k])))])
+            a_to_b, b_to_a = self.alignments.maps(self.refs[k], self.refs[d])
+            centre = float(a_to_b[s + L // 2])
+            s_j = int(np.clip(round(centre - L // 2), 0, self.refs[d].frames - L))
+            m_j = self.motion(d)[s_j:s_j + L]
+            t_i = warp(self.motion(d), a_to_b[s:s + L])
+            t_j = warp(self.motion(k), b_to_a[s_j:s_j + L])
+            same = False
+        else:
+            own = self._windows_of[self.refs[k].subject]
+            choices = [x for x in own if x != w] or own
+            d, s_j = self.windows[int(choices[int(rng.integers(len(choices)))])]
+            m_j = self.motion(d)[s_j:s_j + L]
+            t_i, t_j, same = m_i, m_j, True
+        return (m_i, m_j, self._audio(k, s), self._audio(d, s_j), t_i, t_j,
+                self._subject_index[self.refs[k].subject], self._subject_index[self.refs[d].subject], same)
+
+    def __iter__(self) -> Iterator[PairBatch]:
+        rng = np.random.default_rng([self.seed, self.epoch])
+        self.epoch += 1
+        order = rng.permutation(len(self.windows))
+        for b in range(len(self)):
+            items = [self._pair(int(w), rng) for w in order[b * self.batch_pairs:(b + 1) * self.batch_pairs]]
+            cols = list(zip(*items))
+            arrays = [torch.from_numpy(np.ascontiguousarray(np.stack(c), dtype=np.float32)) for c in cols[:6]]
+            yield PairBatch(*arrays, subject_i=torch.tensor(cols[6], dtype=torch.long),
+                            subject_j=torch.tensor(cols[7], dtype=torch.long),
+                            same_style=torch.tensor(cols[8], dtype=torch.bool))
