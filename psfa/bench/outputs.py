@@ -96,7 +96,7 @@ def run(out_dir: Path, quick: bool = False) -> dict:
     from psfa.export.morph import morph_basis
     from psfa.render.encoder import Mp4Writer
     from psfa.render.scene import FaceRenderer, RenderConfig
-    from psfa.render.video import render_mp4
+    from psfa.render.video import VideoConfig, render_mp4
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -113,6 +113,10 @@ def run(out_dir: Path, quick: bool = False) -> dict:
                            repeats)
         speed[f"render_encode_{mode}_fps"] = round(t_frames / dt, 1)
         speed[f"render_encode_{mode}_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
+    no_aa = VideoConfig(render=RenderConfig(samples=0))
+    dt, cpu = _measure(lambda: render_mp4(anim, out_dir / "shaded_noaa.mp4", size=512, config=no_aa), repeats)
+    speed["render_encode_shaded_no_msaa_fps"] = round(t_frames / dt, 1)
+    speed["render_encode_shaded_no_msaa_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
     with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512)) as r:
         verts = anim.vertices()
         frames = []

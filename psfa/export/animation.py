@@ -147,6 +147,11 @@ class Animation:
         return self.num_frames / self.fps
 
     @property
+    def duration(self) -> float:
+        """Same as :attr:`seconds` (``T / fps``)."""
+        return self.seconds
+
+    @property
     def audio_seconds(self) -> float | None:
         return None if self.audio is None else len(self.audio) / self.sample_rate
 

@@ -22,6 +22,7 @@ import numpy as np
 import psfa
 from psfa.export.animation import Animation, AnimationError
 from psfa.export.morph import MorphBasis, morph_basis
+from psfa.export.wav import write_wav
 
 log = logging.getLogger(__name__)
 
@@ -168,8 +169,6 @@ def accessor_array(doc: dict, blob: bytes, index: int) -> np.ndarray:
 
 def write_glb(animation: Animation, out_path: Path | str, config: GlbConfig | None = None) -> list[Path]:
     """Write ``out_path`` (and ``<stem>.wav`` beside it when there is audio). Returns the paths."""
-    from psfa.render.encoder import write_wav  # WAV writing only; no OpenGL is imported
-
     cfg = config or GlbConfig()
     out = Path(out_path)
     basis = morph_basis(animation.displacements, cfg.num_targets)

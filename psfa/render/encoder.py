@@ -13,13 +13,13 @@ import queue
 import subprocess
 import tempfile
 import threading
-import wave
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from psfa.errors import UserError
+from psfa.export.wav import write_wav
 
 log = logging.getLogger(__name__)
 
@@ -48,16 +48,6 @@ def ffmpeg_exe() -> str:
         return imageio_ffmpeg.get_ffmpeg_exe()
     except Exception as exc:  # noqa: BLE001
         raise EncodeError(f"no ffmpeg binary ({exc}); pip install imageio-ffmpeg") from exc
-
-
-def write_wav(path: Path, audio: np.ndarray, sample_rate: int) -> None:
-    """Write ``(S,)`` float audio in [-1, 1] as 16-bit mono PCM."""
-    pcm = (np.clip(audio, -1.0, 1.0) * 32767.0).round().astype("<i2")
-    with wave.open(str(path), "wb") as w:
-        w.setnchannels(1)
-        w.setsampwidth(2)
-        w.setframerate(int(sample_rate))
-        w.writeframes(pcm.tobytes())
 
 
 def fit_audio(audio: np.ndarray, sample_rate: int, seconds: float) -> np.ndarray:

@@ -37,7 +37,7 @@ def test_from_topology_uses_template(topology: Topology) -> None:
     anim = Animation.from_topology(np.zeros((3, topology.num_vertices, 3)), topology)
     np.testing.assert_allclose(anim.vertices(0), topology.template)
     assert anim.vertices().shape == (3, topology.num_vertices, 3)
-    assert anim.seconds == pytest.approx(3 / 25)
+    assert anim.seconds == anim.duration == pytest.approx(3 / 25)
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,7 @@ import pytest
 
 from psfa.cli import main
 from psfa.export.animation import Animation
-from psfa.render.encoder import write_wav
+from psfa.export.wav import write_wav
 
 
 def test_render_with_separate_audio(jaw_animation: Animation, egl: None, tmp_path: Path) -> None:
