@@ -21,7 +21,7 @@ import numpy as np
 
 import psfa
 from psfa.export.animation import Animation, AnimationError
-from psfa.export.morph import MorphBasis, morph_basis
+from psfa.export.morph import MorphBasis, morph_basis, project_onto
 from psfa.export.wav import write_wav
 
 log = logging.getLogger(__name__)
@@ -92,7 +92,9 @@ def _vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return vn.astype(np.float32)
 
 
-def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio_uri: str | None) -> tuple[dict, bytes]:
+def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio_uri: str | None,
+               target_names: list[str] | None = None,
+               basis_kind: str = "uncentred PCA of the sequence") -> tuple[dict, bytes]:
     """The glTF JSON document and its binary buffer."""
     b = _BinaryBuilder()
     ident = (animation.identity * MM_TO_M).astype(np.float32)
@@ -108,9 +110,9 @@ def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio
     weights = np.concatenate([basis.weights, basis.weights[-1:]], axis=0).astype(np.float32)  # hold the last frame
     t_in = b.add(times, "SCALAR", _FLOAT, min_max=True)
     w_out = b.add(weights.reshape(-1), "SCALAR", _FLOAT)
-    names = [f"pc{k + 1:02d}" for k in range(basis.num_targets)]
+    names = list(target_names) if target_names else [f"pc{k + 1:02d}" for k in range(basis.num_targets)]
     extras = {"fps": animation.fps, "frames": t_frames, "topology": animation.topology, "units": "m",
-              "source_units": "mm", "morph_basis": "uncentred PCA of the sequence",
+              "source_units": "mm", "morph_basis": basis_kind,
               "pca_error_mean_mm": round(basis.error_mean, 6), "pca_error_max_mm": round(basis.error_max, 6)}
     if audio_uri is not None:
         extras["audio"] = audio_uri
@@ -167,11 +169,26 @@ def accessor_array(doc: dict, blob: bytes, index: int) -> np.ndarray:
     return arr.reshape(acc["count"], 3) if width == 3 else arr
 
 
-def write_glb(animation: Animation, out_path: Path | str, config: GlbConfig | None = None) -> list[Path]:
-    """Write ``out_path`` (and ``<stem>.wav`` beside it when there is audio). Returns the paths."""
+def write_glb(animation: Animation, out_path: Path | str, config: GlbConfig | None = None,
+              targets: np.ndarray | None = None, target_names: list[str] | None = None) -> list[Path]:
+    """Write ``out_path`` (and ``<stem>.wav`` beside it when there is audio). Returns the paths.
+
+    Args:
+        targets: optional ``(K, N, 3)`` mm morph targets to use instead of the sequence's PCA (e.g.
+            the decoder's expression basis); the weights are their least-squares fit per frame.
+        target_names: names for ``targets`` (default ``pc01`` ...).
+    """
     cfg = config or GlbConfig()
     out = Path(out_path)
-    basis = morph_basis(animation.displacements, cfg.num_targets)
+    if targets is not None:
+        try:
+            basis = project_onto(animation.displacements, np.asarray(targets))
+        except ValueError as exc:
+            raise AnimationError(str(exc)) from exc
+    else:
+        basis = morph_basis(animation.displacements, cfg.num_targets)
+    if target_names is not None and len(target_names) != basis.num_targets:
+        raise AnimationError(f"{len(target_names)} target names for {basis.num_targets} targets")
     log.info("glb: %d morph targets, PCA error mean %.4f mm, max %.4f mm (%.5f%% of the energy)",
              basis.num_targets, basis.error_mean, basis.error_max, 100 * basis.explained)
     paths = [out]
@@ -181,6 +198,7 @@ def write_glb(animation: Animation, out_path: Path | str, config: GlbConfig | No
         write_wav(wav, animation.audio, animation.sample_rate)
         audio_uri = wav.name
         paths.append(wav)
-    doc, blob = build_gltf(animation, basis, cfg, audio_uri)
+    kind = "given targets, least-squares weights" if targets is not None else "uncentred PCA of the sequence"
+    doc, blob = build_gltf(animation, basis, cfg, audio_uri, target_names, kind)
     out.write_bytes(glb_bytes(doc, blob))
     return paths

@@ -54,3 +54,20 @@ def morph_basis(displacements: np.ndarray, num_targets: int = 50) -> MorphBasis:
     total = float((d**2).sum())
     explained = 1.0 if total == 0 else float((s[:k] ** 2).sum() / total)
     return MorphBasis(targets, weights, float(err.mean()), float(err.max()), explained)
+
+
+def project_onto(displacements: np.ndarray, targets: np.ndarray) -> MorphBasis:
+    """Least-squares weights of ``(T, N, 3)`` displacements on given ``(K, N, 3)`` targets (e.g. the
+    decoder's 50-d expression basis), with the resulting truncation error."""
+    t, n, _ = displacements.shape
+    if targets.ndim != 3 or targets.shape[1:] != (n, 3):
+        raise ValueError(f"targets must be (K, {n}, 3), got {targets.shape}")
+    k = targets.shape[0]
+    d = displacements.reshape(t, 3 * n).astype(np.float64)
+    b = targets.reshape(k, 3 * n).astype(np.float64)
+    w, *_ = np.linalg.lstsq(b.T, d.T, rcond=None)  # (K, T)
+    w = w.T
+    err = np.linalg.norm((d - w @ b).reshape(t, n, 3), axis=-1)
+    total = float((d**2).sum())
+    explained = 1.0 if total == 0 else 1.0 - float(((d - w @ b) ** 2).sum()) / total
+    return MorphBasis(targets.astype(np.float32), w.astype(np.float32), float(err.mean()), float(err.max()), explained)

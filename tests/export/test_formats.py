@@ -89,3 +89,15 @@ def test_mesh_sequence_zip(jaw_animation: Animation, tmp_path: Path, fmt: str) -
             assert mesh.vertices.shape == (short.num_vertices, 3)
             np.testing.assert_array_equal(mesh.faces, short.triangles)
             np.testing.assert_allclose(mesh.vertices, short.vertices(t), atol=1e-3)
+
+
+def test_glb_with_given_targets(noisy_animation: Animation, tmp_path: Path) -> None:
+    """A fixed basis (here: the PCA of the clean jaw motion) instead of the sequence's own PCA."""
+    basis = morph_basis(noisy_animation.displacements, 5).targets
+    names = [f"expr{k}" for k in range(5)]
+    (out, _) = write(noisy_animation, "glb", tmp_path / "given.glb", targets=basis, target_names=names)
+    assert _validate(out)["numErrors"] == 0
+    doc, _ = read_glb(out)
+    assert doc["meshes"][0]["extras"]["targetNames"] == names
+    assert doc["asset"]["extras"]["morph_basis"].startswith("given targets")
+    assert doc["asset"]["extras"]["pca_error_mean_mm"] > 0
