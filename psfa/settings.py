@@ -57,6 +57,9 @@ class Settings(BaseSettings):
     # Service and workers (service/, worker/) -------------------------------------------------------
     session_max_age_s: int = Field(default=12 * 3600, ge=60)
     """Lifetime of the dashboard's signed session cookie."""
+    auth_cache_s: float = Field(default=5.0, ge=0)
+    """How long an API process trusts a validated key before asking the registry again (revocations
+    made in another process take effect within this time)."""
     job_max_attempts: int = Field(default=3, ge=1)
     """A job whose worker dies this many times fails with problem type ``worker-lost``."""
     job_lease_s: float = Field(default=30.0, gt=0)

@@ -27,10 +27,22 @@ from service.registry.db import Registry
 log = logging.getLogger("service")
 
 
+def _die_with_parent() -> None:
+    """In the child: ask Linux to send SIGTERM when the parent dies (uvicorn re-raises SIGTERM after
+    its graceful shutdown, so the parent's ``finally`` does not run in that case)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:  # not Linux: the finally block below still stops the worker on Ctrl-C
+        pass
+
+
 def start_worker(concurrency: int) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "worker", "--queues", "cpu,train", "--concurrency", str(concurrency),
            "--name", "psfa-embedded@%h"]
-    return subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True)
+    # own session: Ctrl-C reaches only the API, which then stops the worker once (warm shutdown)
+    return subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, preexec_fn=_die_with_parent)
 
 
 def stop_worker(proc: subprocess.Popen, timeout: float = 20.0) -> None:

@@ -10,6 +10,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 import psfa
 from psfa.settings import Settings, get_settings
 from service import problems
+from service.auth import KeyCache
 from service.registry.db import Registry
 from service.storage import open_storage
 
@@ -54,6 +55,7 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     app.state.registry = registry
     app.state.storage = open_storage(settings.resolved_storage_url)
     app.state.celery = create_celery_app(settings)
+    app.state.key_cache = KeyCache(settings.auth_cache_s)
     problems.install(app)
     app.add_middleware(UploadLimit, limit=settings.max_upload_bytes)
 

@@ -13,6 +13,8 @@ import datetime as dt
 import hashlib
 import hmac
 import secrets
+import threading
+import time
 from dataclasses import dataclass, field
 
 from fastapi import Depends, Request, Response
@@ -106,6 +108,41 @@ def lookup_key(registry: Registry, secret: str) -> ApiKey | None:
         return row
 
 
+class KeyCache:
+    """Validated keys for ``ttl_s`` seconds (one per app, on ``app.state.key_cache``): saves a registry
+    query per request. A revocation through this process drops the entry at once; other processes see
+    it within ``ttl_s`` (``PSFA_AUTH_CACHE_S``; 0 disables the cache)."""
+
+    def __init__(self, ttl_s: float, max_entries: int = 10_000) -> None:
+        self.ttl_s = ttl_s
+        self.max_entries = max_entries
+        self._entries: dict[str, tuple[float, Principal]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key_hash: str) -> Principal | None:
+        if self.ttl_s <= 0:
+            return None
+        with self._lock:
+            hit = self._entries.get(key_hash)
+            if hit is None or hit[0] < time.monotonic():
+                self._entries.pop(key_hash, None)
+                return None
+            return hit[1]
+
+    def put(self, key_hash: str, principal: Principal) -> None:
+        if self.ttl_s <= 0:
+            return
+        with self._lock:
+            if len(self._entries) >= self.max_entries:
+                self._entries.clear()
+            self._entries[key_hash] = (time.monotonic() + self.ttl_s, principal)
+
+    def drop_key_id(self, key_id: str) -> None:
+        with self._lock:
+            for h in [h for h, (_, p) in self._entries.items() if p.key_id == key_id]:
+                del self._entries[h]
+
+
 def _principal(row: ApiKey, via: str) -> Principal:
     return Principal(row.tenant_id, row.id, tuple(row.scopes or ()), bool(row.is_admin), via)
 
@@ -151,10 +188,19 @@ def authenticate(
     settings: Settings = request.app.state.settings
     secret = (bearer.credentials if bearer else None) or api_key
     if secret:
-        row = lookup_key(registry, secret.strip())
+        secret = secret.strip()
+        cache: KeyCache | None = getattr(request.app.state, "key_cache", None)
+        digest = hash_key(secret)
+        cached = cache.get(digest) if cache is not None else None
+        if cached is not None:
+            return cached
+        row = lookup_key(registry, secret)
         if row is None:
             raise _unauthorized("the API key is not valid")
-        return _principal(row, "key")
+        principal = _principal(row, "key")
+        if cache is not None:
+            cache.put(digest, principal)
+        return principal
     cookie = request.cookies.get(SESSION_COOKIE)
     if cookie:
         data = read_session(cookie, settings)

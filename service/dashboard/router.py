@@ -50,10 +50,17 @@ def _fmt_size(n: int | None) -> str:
 
 
 def _fmt_value(v: Any) -> str:
+    """A report value for people: numbers to 4 digits, one level of dicts as ``key value · ...``."""
+    if isinstance(v, bool) or v is None:
+        return str(v)
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, (dict, list)):
-        return json.dumps(v, default=str)[:400]
+    if isinstance(v, dict):
+        return " · ".join(f"{k} {_fmt_value(x) if not isinstance(x, (dict, list)) else json.dumps(x, default=str)}"
+                          for k, x in v.items())[:600] or "—"
+    if isinstance(v, list):
+        return ", ".join(_fmt_value(x) if not isinstance(x, (dict, list)) else json.dumps(x, default=str)
+                         for x in v)[:600] or "—"
     return str(v)
 
 
@@ -242,7 +249,8 @@ def admin_subject(request: Request, subject_id: str) -> Response:
     page = dq.subject_page(request.app.state.registry, subject_id, None)
     if page is None:
         return _not_found(request, ps, "admin", f"subject {subject_id}")
-    return _render(request, "subject.html", ps, "admin", page=page, subject=page.subject)
+    return _render(request, "subject.html", ps, "admin", page=page, subject=page.subject,
+                   job_tenants=dq.job_tenants(request.app.state.registry, [j.id for j in page.jobs]))
 
 
 @router.get("/admin/upload", response_class=HTMLResponse)

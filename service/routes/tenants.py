@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Header
+from fastapi import APIRouter, Depends, Header, Request
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 
@@ -115,13 +115,17 @@ def list_keys(principal: Principal = Depends(require("read")), registry=Depends(
 
 
 @router.post("/keys/{key_id}/revoke", operation_id="revokeApiKey", response_model=KeyOut)
-def revoke_key(key_id: str, principal: Principal = Depends(require("write")), registry=Depends(get_registry)) -> KeyOut:
+def revoke_key(key_id: str, request: Request, principal: Principal = Depends(require("write")),
+               registry=Depends(get_registry)) -> KeyOut:
+    """Revoke a key of the caller's tenant (admins: any key)."""
     with registry.session() as s:
         row = s.get(ApiKey, key_id[:40])
         if row is None or (not principal.is_admin and row.tenant_id != principal.tenant_id):
             raise Problem("not-found", f"no key {key_id!r}")
         row.revoked_at = row.revoked_at or utcnow()
-        return _key_out(row)
+        out = _key_out(row)
+    request.app.state.key_cache.drop_key_id(key_id)  # after the commit: no request can re-cache it
+    return out
 
 
 @router.get("/webhooks/secret", operation_id="getWebhookSecret", response_model=WebhookSecret)
