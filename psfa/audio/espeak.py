@@ -134,12 +134,51 @@ class EspeakEngine:
                 words.append((word, sample / sr))
             else:
                 starts.append((ident.split(b"\0")[0].decode("ascii", "replace"), sample / sr, len(words) - 1))
+        starts = attach_closures(starts, audio, self.sample_rate)
         phonemes = []
         for k, (name, start, word) in enumerate(starts):
             end = starts[k + 1][1] if k + 1 < len(starts) else audio.size / sr
             if end > start:
                 phonemes.append(Phoneme(name=name, start=start, end=end, word=word))
         return Utterance(audio=audio, sample_rate=self.sample_rate, phonemes=phonemes, words=words)
+
+
+#: Stop consonants: espeak-ng's event marks the release; the closure is the silence before it.
+STOPS = frozenset({"p", "b", "t", "d", "k", "g", "t#", "d#", "tS", "dZ"})
+
+
+def attach_closures(starts: list[tuple[str, float, int]], audio: np.ndarray, sample_rate: int,
+                    max_closure: float = 0.12, floor_db: float = 35.0) -> list[tuple[str, float, int]]:
+    """Move the start of each stop back to the onset of the silent closure that precedes its release.
+
+    The closure is the run of 5 ms frames more than ``floor_db`` below the loudest frame that ends at
+    the stop's event (at most ``max_closure`` long), so the phoneme covers closure + release like a
+    phonetic transcription (and like a forced aligner's segmentation) does.
+    """
+    hop = max(1, int(0.005 * sample_rate))
+    n = audio.size // hop
+    if n == 0:
+        return starts
+    energy = 10.0 * np.log10(np.mean(np.square(audio[: n * hop].reshape(n, hop), dtype=np.float64), axis=1) + 1e-12)
+    quiet = energy < energy.max() - floor_db
+    out = list(starts)
+    for k, (name, start, word) in enumerate(starts):
+        if name.strip("'%,=") not in STOPS:
+            continue
+        f = int(round(start * sample_rate / hop))
+        prev_start = starts[k - 1][1] if k > 0 else 0.0
+        limit = max(int(np.ceil(prev_start * sample_rate / hop)) + 1, f - int(max_closure * sample_rate / hop))
+        lo = max(limit, 0)
+        g = min(f, n)
+        skipped = 0
+        while skipped < 3 and g - 1 >= lo and not quiet[g - 1]:  # the burst may start just before the event
+            g, skipped = g - 1, skipped + 1
+        end_quiet = g
+        while g - 1 >= lo and quiet[g - 1]:
+            g -= 1
+        if g < end_quiet:
+            out[k] = (name, g * hop / sample_rate, word)
+    return out
 
 
 @functools.cache
