@@ -18,6 +18,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", type=Path, required=True, help="new folder to write")
     s.set_defaults(func=run_synth)
+    v = csub.add_parser("vocaset", help="convert a VOCASET folder (release layout) into a corpus")
+    v.add_argument("src", type=Path)
+    v.add_argument("--out", type=Path, required=True)
+    v.add_argument("--transcripts", type=Path, help="TSV: subject, sequence, text (enables pairing)")
+    v.add_argument("--same-name-same-sentence", action="store_true",
+                   help="treat equal sequence names as the same sentence (pairing without transcripts)")
+    v.set_defaults(func=run_vocaset)
     i = csub.add_parser("info", help="subjects, clips, minutes, shared sentences and pairs of a corpus")
     i.add_argument("dir", type=Path)
     i.set_defaults(func=run_info)
@@ -49,6 +56,19 @@ def run_synth(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     finally:
         bar.close()
+    sys.stdout.write(f"wrote {len(corpus)} clips ({corpus.minutes:.1f} min) to {corpus.root}\n")
+    return 0
+
+
+def run_vocaset(args: argparse.Namespace) -> int:
+    from psfa.data.corpus import CorpusError
+    from psfa.data.vocaset import load_vocaset
+
+    try:
+        corpus = load_vocaset(args.src, args.out, transcripts=args.transcripts,
+                              same_name_same_sentence=args.same_name_same_sentence)
+    except (CorpusError, OSError, KeyError) as exc:
+        raise UserError(f"cannot read VOCASET at {args.src}: {exc}") from exc
     sys.stdout.write(f"wrote {len(corpus)} clips ({corpus.minutes:.1f} min) to {corpus.root}\n")
     return 0
 
