@@ -79,6 +79,17 @@ class Stack:
 
 
 @pytest.fixture(scope="module")
+def short_clip(shared_data, tmp_path_factory) -> Path:
+    """The first 15 s of v_tedlieu_01 (stream copy): cheaper tracking for the cancel and crash tests."""
+    import imageio_ffmpeg
+
+    out = tmp_path_factory.mktemp("clips") / "tedlieu_15s.mp4"
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-i",
+                    str(shared_data / "videos" / "v_tedlieu_01.mp4"), "-t", "15", "-c", "copy", str(out)], check=True)
+    return out
+
+
+@pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     if not _redis_ok():
         pytest.skip(f"Redis not reachable at {REDIS_URL} (set PSFA_TEST_REDIS_URL)")
@@ -89,9 +100,10 @@ def stack(tmp_path_factory):
     env = {k: v for k, v in os.environ.items() if not k.startswith("PSFA_") or k == "PSFA_SHARED_DATA"}
     env.update({"PSFA_DATA_DIR": str(data), "PSFA_BROKER_URL": REDIS_URL,
                 "PSFA_BROKER_KEY_PREFIX": f"psfa-test-{uuid.uuid4().hex[:8]}:", "PSFA_JOB_LEASE_S": "6",
-                "PSFA_WORKER_HEARTBEAT_S": "1", "PSFA_BOOTSTRAP_DEV_KEYS": "false", "PSFA_LOG_LEVEL": "INFO"})
+                "PSFA_WORKER_HEARTBEAT_S": "1", "PSFA_BOOTSTRAP_DEV_KEYS": "false", "PSFA_LOG_LEVEL": "INFO",
+                "PSFA_ENROLL_MIN_SECONDS": "5"})
     overrides = {"broker_url": env["PSFA_BROKER_URL"], "broker_key_prefix": env["PSFA_BROKER_KEY_PREFIX"],
-                 "job_lease_s": 6.0, "worker_heartbeat_s": 1.0}
+                 "job_lease_s": 6.0, "worker_heartbeat_s": 1.0, "enroll_min_seconds": 5.0}
     api = make_api(data, **overrides)
     s = Stack(env, api.settings, api)
     s.start_worker("w1")

@@ -132,8 +132,8 @@ def test_text_animation_with_webhook(stack, enrolled) -> None:
         server.shutdown()
 
 
-def test_cancel_running_enroll(stack, shared_data) -> None:
-    created = _enroll(stack, shared_data / "videos" / "v_tedlieu_01.mp4", "cancel-me")
+def test_cancel_running_enroll(stack, short_clip) -> None:
+    created = _enroll(stack, short_clip, "cancel-me")
     job_id = created["job"]["id"]
     _wait(stack, job_id, until=lambda j: j["status"] == "running" and j["progress"]["percent"] > 3.5, timeout=120)
     r = stack.api.client.post(f"/v1/jobs/{job_id}/cancel", headers=stack.api.h())
@@ -144,8 +144,8 @@ def test_cancel_running_enroll(stack, shared_data) -> None:
     assert subject["status"] == "failed" and subject["style_versions"] == []
 
 
-def test_kill9_worker_during_training_then_recover(stack, shared_data) -> None:
-    created = _enroll(stack, shared_data / "videos" / "v_tedlieu_01.mp4", "crash")
+def test_kill9_worker_during_training_then_recover(stack, short_clip) -> None:
+    created = _enroll(stack, short_clip, "crash")
     job_id = created["job"]["id"]
     _wait(stack, job_id, until=lambda j: j["status"] == "running" and j["progress"]["stage"] in ("prepare", "train"),
           timeout=180)
