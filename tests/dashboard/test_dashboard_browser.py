@@ -281,18 +281,32 @@ def test_enroll_upload_preview_animate_download(live, browser, artifacts_dir, sh
         _check_accessible(page)
         _check_phone(page, artifacts_dir, "subject")
 
+        # typed text -> MP4, and an uploaded audio file -> NPZ (both run at once on the 2-process worker)
         page.get_by_label("Text to speak").fill("The quick brown fox jumps over the lazy dog.")
         page.get_by_role("checkbox", name="npz").uncheck()
         page.get_by_role("button", name="Animate").click()
-        new_row = page.locator('#subject-jobs tbody tr[data-job]').first
-        page.wait_for_function(
-            "() => { const r = document.querySelector('#subject-jobs tbody tr[data-job]');"
-            " return r && r.querySelector('td').textContent.trim() !== '' && "
-            "['succeeded','failed','canceled'].includes(r.dataset.status); }", timeout=120000)
-        anim_id = new_row.get_attribute("data-job")
-        assert new_row.get_attribute("data-status") == "succeeded", f"{live.job(anim_id)}\n{live.log_tail()}"
+        page.locator("#animate-status").filter(has_text="started").wait_for()
+        text_job = page.locator("#animate-status").inner_text().split()[2]
+        page.get_by_label("An audio file").check()
+        assert page.get_by_label("Text to speak").is_hidden()
+        page.get_by_label("Audio file (WAV").set_input_files(str(shared_data / "audio" / "a_en_voca_test_sentence.wav"))
+        page.get_by_role("checkbox", name="mp4").uncheck()
+        page.get_by_role("checkbox", name="npz").check()
+        page.get_by_role("button", name="Animate").click()
+        page.locator("#animate-status").filter(has_text=re.compile(r"job_\w+ started")).filter(
+            has_not_text=text_job).wait_for()
+        audio_job = page.locator("#animate-status").inner_text().split()[2]
+        assert page.locator("#animate-upload-progress").evaluate("p => p.value") == 100
+        for jid in (text_job, audio_job):
+            page.wait_for_function(
+                f"() => ['succeeded','failed','canceled'].includes("
+                f"document.querySelector('#subject-jobs [data-job=\"{jid}\"]').dataset.status)", timeout=120000)
+            assert _row(page, jid, "#subject-jobs").get_attribute("data-status") == "succeeded", \
+                f"{live.job(jid)}\n{live.log_tail()}"
+        assert live.job(audio_job)["input"]["source"] == "audio"
+        assert _row(page, audio_job, "#subject-jobs").locator(".job-downloads").get_by_role("link", name="npz").count() == 1
         with page.expect_download() as dl:
-            new_row.locator(".job-downloads").get_by_role("link", name="mp4").click()
+            _row(page, text_job, "#subject-jobs").locator(".job-downloads").get_by_role("link", name="mp4").click()
         out = tmp_path / "animation.mp4"
         dl.value.save_as(out)
         head = out.read_bytes()[:12]
