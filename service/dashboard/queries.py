@@ -41,10 +41,12 @@ def subjects(registry: Registry, tenant_id: str | None, limit: int = 200) -> lis
 
 
 def jobs(registry: Registry, tenant_id: str | None, status: str | None = None, kind: str | None = None,
-         subject_id: str | None = None, limit: int = 100) -> list[JobEnvelope]:
-    """Job envelopes newest first, filtered."""
+         subject_id: str | None = None, limit: int = 100, before: str | None = None) -> list[JobEnvelope]:
+    """Job envelopes newest first, filtered; ``before`` = only jobs older than that id (ids sort by time)."""
     with registry.session() as s:
         q = select(Job).order_by(Job.id.desc()).limit(limit)
+        if before:
+            q = q.where(Job.id < before)
         if tenant_id is not None:
             q = q.where(Job.tenant_id == tenant_id)
         if status:
@@ -53,6 +55,17 @@ def jobs(registry: Registry, tenant_id: str | None, status: str | None = None, k
             q = q.where(Job.kind == kind)
         if subject_id:
             q = q.where(Job.subject_id == subject_id)
+        return [JobEnvelope.of(j) for j in s.scalars(q)]
+
+
+def jobs_by_id(registry: Registry, job_ids: list[str], tenant_id: str | None) -> list[JobEnvelope]:
+    """Envelopes (with their latest log lines) of the given jobs that exist and belong to the tenant."""
+    if not job_ids:
+        return []
+    with registry.session() as s:
+        q = select(Job).where(Job.id.in_([i[:40] for i in job_ids]))
+        if tenant_id is not None:
+            q = q.where(Job.tenant_id == tenant_id)
         return [JobEnvelope.of(j) for j in s.scalars(q)]
 
 

@@ -17,7 +17,7 @@ from fastapi import APIRouter, Depends, Form, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
 
-from service.auth import Principal, clear_session, issue_session, lookup_key, require_admin
+from service.auth import Principal, clear_session, issue_session, lookup_key, require, require_admin
 from service.dashboard import queries as dq
 from service.dashboard.session import (LOGIN_CSRF_COOKIE, PageSession, csrf_matches, login_token, page_session,
                                        set_login_cookie)
@@ -34,6 +34,7 @@ STATUSES = [s.value for s in JobStatus]
 KINDS = ["enroll", "animate"]
 PRESETS = ["tiny", "fast", "paper"]
 OUTPUTS = ["mp4", "npz", "glb", "obj", "ply"]
+JOBS_PAGE = 100
 
 
 def _fmt_time(value: dt.datetime | None) -> str:
@@ -205,7 +206,8 @@ def admin_overview(request: Request) -> Response:
 
 
 @router.get("/admin/jobs", response_class=HTMLResponse)
-def admin_jobs(request: Request, status: str = "", kind: str = "", subject: str = "", tenant: str = "") -> Response:
+def admin_jobs(request: Request, status: str = "", kind: str = "", subject: str = "", tenant: str = "",
+               before: str = "") -> Response:
     ps = _admin(request)
     if ps is None:
         return _login_redirect(request, "admin")
@@ -213,10 +215,14 @@ def admin_jobs(request: Request, status: str = "", kind: str = "", subject: str 
     filters = {"status": status if status in STATUSES else "", "kind": kind if kind in KINDS else "",
                "subject": subject.strip()[:40], "tenant": tenant.strip()[:40]}
     rows = dq.jobs(registry, filters["tenant"] or None, filters["status"] or None, filters["kind"] or None,
-                   filters["subject"] or None)
+                   filters["subject"] or None, limit=JOBS_PAGE, before=before.strip()[:40] or None)
+    older = None
+    if len(rows) == JOBS_PAGE:
+        older = "/admin/jobs?" + urlencode({**{k: v for k, v in filters.items() if v}, "before": rows[-1].id})
     return _render(request, "admin_jobs.html", ps, "admin", jobs=rows, filters=filters,
                    tenants=dq.tenants(registry), job_tenants=dq.job_tenants(registry, [j.id for j in rows]),
-                   query=urlencode({k: v for k, v in filters.items() if v}))
+                   older=older, newest="/admin/jobs?" + urlencode({k: v for k, v in filters.items() if v})
+                   if before else None)
 
 
 @router.get("/admin/jobs/{job_id}", response_class=HTMLResponse)
@@ -270,6 +276,16 @@ def admin_retry(job_id: str, request: Request, principal: Principal = Depends(re
     enqueue(request.app.state.celery, job)
     with registry.session() as s:
         return render_job(s, job)
+
+
+@router.get("/dashboard-api/jobs")
+def jobs_batch(request: Request, ids: str = "", principal: Principal = Depends(require("read"))) -> dict:
+    """Envelopes of several jobs in one request (the pages poll their live progress bars with it).
+    Other tenants' ids are left out, unless the caller is an admin."""
+    wanted = [i for i in dict.fromkeys(x.strip() for x in ids.split(",")) if i][:200]
+    items = dq.jobs_by_id(request.app.state.registry, wanted,
+                          None if principal.is_admin else principal.tenant_id)
+    return {"items": [j.model_dump(mode="json") for j in items]}
 
 
 # the tenant's page -----------------------------------------------------------------------------------

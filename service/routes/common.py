@@ -26,6 +26,7 @@ def scoped_get(s: Session, model: type[T], obj_id: str, principal: Principal, wh
 
 
 def render_job(s: Session, job: Job) -> JobEnvelope:
-    logs = list(s.scalars(select(JobLog).where(JobLog.job_id == job.id).order_by(JobLog.id.desc())
-                          .limit(ENVELOPE_LOG_LINES)))
-    return JobEnvelope.of(job, list(reversed(logs)))
+    """The envelope with the job's latest log lines (one narrow query: messages only)."""
+    lines = list(s.scalars(select(JobLog.message).where(JobLog.job_id == job.id).order_by(JobLog.id.desc())
+                           .limit(ENVELOPE_LOG_LINES)))
+    return JobEnvelope.of(job, list(reversed(lines)))

@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from service.registry.models import Job, JobLog
+from service.registry.models import Job
 
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "canceled"]
 
@@ -48,14 +48,14 @@ class JobEnvelope(BaseModel):
     urls: JobUrls
 
     @classmethod
-    def of(cls, job: Job, logs: list[JobLog] | None = None) -> "JobEnvelope":
+    def of(cls, job: Job, logs: list[str] | None = None) -> "JobEnvelope":
         artifacts = {}
         for a in (job.output or {}).get("artifacts", []) if job.status == "succeeded" else []:
             artifacts[a["format"]] = a["url"]
         return cls(id=job.id, kind=job.kind, status=job.status, input=job.input or {}, output=job.output,
                    error=job.error, progress=Progress(stage=job.progress_stage,
                                                       percent=min(100.0, max(0.0, job.progress_percent))),
-                   logs=[entry.message for entry in (logs or [])], attempts=job.attempts,
+                   logs=list(logs or []), attempts=job.attempts,
                    subject_id=job.subject_id, created_at=job.created_at, started_at=job.started_at,
                    completed_at=job.completed_at,
                    urls=JobUrls(self=f"/v1/jobs/{job.id}", cancel=f"/v1/jobs/{job.id}/cancel",

@@ -129,27 +129,39 @@
     fillDownloads(el.querySelector(".job-downloads"), job);
   }
 
-  function poll(id) {
-    api("GET", "/v1/jobs/" + encodeURIComponent(id)).then(function (job) {
-      var els = jobElements(id);
-      els.forEach(function (el) { paint(el, job); });
-      if (TERMINAL[job.status]) {
-        delete watching[id];
-        refreshLogs(id);
-        var reload = els.some(function (el) { return el.getAttribute("data-reload") === "1"; });
-        if (reload && job.status === "succeeded") window.location.reload();
-      } else {
-        refreshLogs(id);
-        watching[id] = window.setTimeout(function () { poll(id); }, POLL_MS);
-      }
+  /* One request per tick for every live job on the page (GET /dashboard-api/jobs?ids=...). */
+  var ticking = false;
+  function tick() {
+    var ids = Object.keys(watching);
+    if (!ids.length) { ticking = false; return; }
+    ticking = true;
+    api("GET", "/dashboard-api/jobs?ids=" + ids.map(encodeURIComponent).join(",")).then(function (data) {
+      var reload = false;
+      var seen = {};
+      data.items.forEach(function (job) { seen[job.id] = true; });
+      ids.forEach(function (id) { if (!seen[id]) delete watching[id]; });  /* gone, or not ours */
+      data.items.forEach(function (job) {
+        var els = jobElements(job.id);
+        els.forEach(function (el) { paint(el, job); });
+        refreshLogs(job.id);
+        if (TERMINAL[job.status]) {
+          delete watching[job.id];
+          if (job.status === "succeeded" && els.some(function (el) { return el.getAttribute("data-reload") === "1"; })) {
+            reload = true;
+          }
+        }
+      });
+      if (reload) window.location.reload();
+      window.setTimeout(tick, POLL_MS);
     }, function () {
-      watching[id] = window.setTimeout(function () { poll(id); }, 5 * POLL_MS);
+      window.setTimeout(tick, 5 * POLL_MS);
     });
   }
 
   function watch(id) {
     if (!id || watching[id]) return;
-    watching[id] = window.setTimeout(function () { poll(id); }, 0);
+    watching[id] = true;
+    if (!ticking) { ticking = true; window.setTimeout(tick, 0); }
   }
 
   function watchAll() {
