@@ -113,10 +113,10 @@ def run(out_dir: Path, quick: bool = False) -> dict:
                            repeats)
         speed[f"render_encode_{mode}_fps"] = round(t_frames / dt, 1)
         speed[f"render_encode_{mode}_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
-    no_aa = VideoConfig(render=RenderConfig(samples=0))
-    dt, cpu = _measure(lambda: render_mp4(anim, out_dir / "shaded_noaa.mp4", size=512, config=no_aa), repeats)
-    speed["render_encode_shaded_no_msaa_fps"] = round(t_frames / dt, 1)
-    speed["render_encode_shaded_no_msaa_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
+    msaa = VideoConfig(render=RenderConfig(antialias="msaa"))
+    dt, cpu = _measure(lambda: render_mp4(anim, out_dir / "shaded_msaa.mp4", size=512, config=msaa), repeats)
+    speed["render_encode_shaded_msaa4_fps"] = round(t_frames / dt, 1)
+    speed["render_encode_shaded_msaa4_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
     with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512)) as r:
         verts = anim.vertices()
         frames = []
@@ -129,10 +129,10 @@ def run(out_dir: Path, quick: bool = False) -> dict:
     sw = SoftwareFaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512))
     n_sw = min(t_frames, 25)
     speed["software_fallback_render_only_fps"] = round(n_sw / _median_time(lambda: [sw.shaded(v) for v in verts[:n_sw]], 1), 1)
-    for samples in (0,):
-        with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512, samples=samples)) as r:
+    for aa in ("none", "msaa"):
+        with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512, antialias=aa)) as r:
             dt = _median_time(lambda: [r.shaded(v) for v in verts], repeats)
-            speed[f"render_only_shaded_{samples}xaa_fps"] = round(t_frames / dt, 1)
+            speed[f"render_only_shaded_antialias_{aa}_fps"] = round(t_frames / dt, 1)
 
     def encode_only() -> None:
         with Mp4Writer(out_dir / "encode_only.mp4", 512, 512, anim.fps, anim.audio, anim.sample_rate,

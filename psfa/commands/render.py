@@ -18,8 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=int, default=512, help="panel width and height in pixels (default 512)")
     p.add_argument("--error-max", type=float, default=None, help="top of the heatmap scale in mm")
     p.add_argument("--no-audio", action="store_true", help="write a silent video")
-    p.add_argument("--samples", type=int, choices=(0, 2, 4, 8), default=4,
-                   help="multisampling anti-aliasing samples (0 is about twice as fast on llvmpipe)")
+    p.add_argument("--antialias", choices=("edges", "msaa", "none"), default="edges",
+                   help="edges: smooth the outline (default, fast); msaa: 4x multisampling (about 3x slower)")
     p.add_argument("--backend", choices=("auto", "egl", "software"), default="auto",
                    help="auto: EGL, else the slow numpy rasteriser (default)")
     p.set_defaults(func=run)
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from psfa.render.scene import RenderConfig
 
     config = replace(VideoConfig(), error_max_mm=args.error_max, backend=args.backend,
-                     render=RenderConfig(samples=args.samples))
+                     render=RenderConfig(antialias=args.antialias))
     bar = tqdm(total=anim.num_frames, desc="render", unit="frame", file=sys.stderr, disable=not sys.stderr.isatty())
 
     def progress(stage: str, fraction: float) -> None:

@@ -26,51 +26,52 @@ layout(location = 1) in vec3 a_normal;
 layout(location = 2) in vec3 a_color;
 layout(location = 3) in vec3 a_bary;
 uniform mat4 u_mvp;
-out vec3 v_position;
-out vec3 v_normal;
-out vec3 v_color;
+uniform int u_lit;
+uniform vec3 u_base;
+uniform vec3 u_eye;
+uniform vec3 u_light_dir[3];
+uniform float u_light_int[3];
+uniform float u_ambient;
+out vec3 v_front;
+out vec3 v_back;
 out vec3 v_bary;
+vec3 shade(vec3 n, vec3 v) {
+    vec3 lin = u_base * u_ambient;
+    for (int i = 0; i < 3; ++i) {
+        vec3 l = u_light_dir[i];
+        float diff = max(dot(n, l), 0.0);
+        float spec = pow(max(dot(n, normalize(l + v)), 0.0), 24.0) * 0.06;
+        lin += u_light_int[i] * (u_base * diff + vec3(spec) * step(0.0, dot(n, l)));
+    }
+    return pow(clamp(lin, 0.0, 1.0), vec3(1.0 / 2.2));
+}
 void main() {
-    v_position = a_position;
-    v_normal = a_normal;
-    v_color = a_color;
+    if (u_lit == 1) {
+        vec3 n = normalize(a_normal);
+        vec3 v = normalize(u_eye - a_position);
+        v_front = shade(n, v);
+        v_back = shade(-n, v);
+    } else {
+        v_front = a_color;
+        v_back = a_color;
+    }
     v_bary = a_bary;
     gl_Position = u_mvp * vec4(a_position, 1.0);
 }
 """
 
+# Lighting is evaluated per vertex (Gouraud): on llvmpipe the fragment stage is the cost, and with
+# the face's vertex density the difference from per-pixel lighting is small.
 _FRAGMENT_SHADER = """
 #version 330 core
-in vec3 v_position;
-in vec3 v_normal;
-in vec3 v_color;
+in vec3 v_front;
+in vec3 v_back;
 in vec3 v_bary;
-uniform int u_lit;
 uniform float u_wire;
-uniform vec3 u_base;
 uniform vec3 u_wire_color;
-uniform vec3 u_eye;
-uniform vec3 u_light_dir[3];
-uniform float u_light_int[3];
-uniform float u_ambient;
 out vec4 frag;
 void main() {
-    vec3 rgb;
-    if (u_lit == 1) {
-        vec3 n = normalize(v_normal);
-        if (!gl_FrontFacing) n = -n;
-        vec3 v = normalize(u_eye - v_position);
-        vec3 lin = u_base * u_ambient;
-        for (int i = 0; i < 3; ++i) {
-            vec3 l = u_light_dir[i];
-            float diff = max(dot(n, l), 0.0);
-            float spec = pow(max(dot(n, normalize(l + v)), 0.0), 24.0) * 0.06;
-            lin += u_light_int[i] * (u_base * diff + vec3(spec) * step(0.0, dot(n, l)));
-        }
-        rgb = pow(clamp(lin, 0.0, 1.0), vec3(1.0 / 2.2));
-    } else {
-        rgb = v_color;
-    }
+    vec3 rgb = gl_FrontFacing ? v_front : v_back;
     if (u_wire > 0.0) {
         vec3 d = fwidth(v_bary);
         vec3 a = smoothstep(vec3(0.0), d * 1.1, v_bary);
@@ -88,7 +89,9 @@ class RenderConfig:
 
     Attributes:
         size: width and height of one panel in pixels (even, for yuv420p video).
-        samples: multisampling (anti-aliasing) samples, 0 for none.
+        antialias: ``edges`` (default: smooth the silhouette and hole borders against the
+            background on the CPU, about 1 ms), ``msaa`` (4x multisampling; about 3x the frame time
+            on llvmpipe) or ``none``.
         yfov_deg: vertical field of view of the perspective camera.
         margin: the face's bounding box fills ``1 / margin`` of the panel.
         background: RGB in [0, 1].
@@ -98,7 +101,7 @@ class RenderConfig:
     """
 
     size: int = 512
-    samples: int = 4
+    antialias: str = "edges"
     yfov_deg: float = 22.0
     margin: float = 1.18
     background: tuple[float, float, float] = (0.14, 0.15, 0.17)
@@ -115,9 +118,16 @@ class RenderConfig:
             raise ValueError(f"render size must be within 16..4096 pixels, got {self.size}")
         if self.size % 2:
             raise ValueError(f"render size must be even (yuv420p video), got {self.size}")
-        if self.samples not in (0, 2, 4, 8):
-            raise ValueError(f"samples must be 0, 2, 4 or 8, got {self.samples}")
+        if self.antialias not in ANTIALIAS:
+            raise ValueError(f"antialias must be one of {', '.join(ANTIALIAS)}, got {self.antialias!r}")
 
+    @property
+    def samples(self) -> int:
+        return 4 if self.antialias == "msaa" else 0
+
+
+#: Anti-aliasing choices of :class:`RenderConfig`.
+ANTIALIAS = ("edges", "msaa", "none")
 
 #: Light directions (towards the light, world axes: x to the subject's left, y up, z to the camera):
 #: key upper front on the subject's right, fill front on the left, rim from behind above.
@@ -144,6 +154,32 @@ def camera_matrices(identity: np.ndarray, config: RenderConfig) -> tuple[np.ndar
     proj[2, 2], proj[2, 3] = (far + near) / (near - far), 2 * far * near / (near - far)
     proj[3, 2] = -1.0
     return (proj @ view).astype(np.float32), eye.astype(np.float32)
+
+
+def smooth_silhouette(image: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Anti-alias where the mesh meets the (uniform) background: pixels on either side of that border
+    get a 3x3 binomial blur. ``(H, W, 3)`` uint8 -> a new array; everything else is untouched."""
+    bg = (image[..., 0] == background[0]) & (image[..., 1] == background[1]) & (image[..., 2] == background[2])
+    border = np.zeros_like(bg)
+    vert = bg[1:] != bg[:-1]
+    horiz = bg[:, 1:] != bg[:, :-1]
+    border[1:] |= vert
+    border[:-1] |= vert
+    border[:, 1:] |= horiz
+    border[:, :-1] |= horiz
+    border[[0, -1]] = False
+    border[:, [0, -1]] = False
+    h, w = bg.shape
+    idx = np.flatnonzero(border)
+    out = image.copy()
+    if idx.size == 0:
+        return out
+    flat = image.reshape(-1, 3)
+    acc = flat[idx].astype(np.uint16) * 4
+    for off, wt in ((-w, 2), (w, 2), (-1, 2), (1, 2), (-w - 1, 1), (-w + 1, 1), (w - 1, 1), (w + 1, 1)):
+        acc += flat[idx + off].astype(np.uint16) * wt
+    out.reshape(-1, 3)[idx] = ((acc + 8) >> 4).astype(np.uint8)
+    return out
 
 
 class VertexNormals:
@@ -220,6 +256,7 @@ class FaceRenderer:
         if cfg.samples:
             GL.glEnable(GL.GL_MULTISAMPLE)
         GL.glClearColor(*cfg.background, 1.0)
+        self._background = (np.asarray(cfg.background) * 255 + 0.5).astype(np.uint8)
         log.debug("face renderer %dx%d (%d samples), eye at %s", cfg.size, cfg.size, cfg.samples, eye.round(1))
 
     # ------------------------------------------------------------------ frames
@@ -241,7 +278,10 @@ class FaceRenderer:
         GL.glUniform1f(self._uniforms["u_wire"], float(wire))
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, len(self._corners))
-        return self._fb.read_rgb()
+        img = self._fb.read_rgb()
+        if self.config.antialias == "edges":
+            img = smooth_silhouette(img, self._background)
+        return img
 
     def shaded(self, vertices: np.ndarray, wireframe: bool = False) -> np.ndarray:
         """``(N, 3)`` mm -> ``(size, size, 3)`` uint8, lit skin (optionally with the mesh edges)."""

@@ -3,7 +3,7 @@
 Used when EGL cannot start (no ``libEGL`` / Mesa). All triangles are rasterised at once: every
 pixel of every triangle's bounding box becomes a candidate, barycentric coordinates decide coverage,
 and the nearest candidate per pixel wins. Lighting is evaluated per vertex and interpolated
-(Gouraud) instead of per pixel; no multisampling. Slower than llvmpipe (see
+(Gouraud), as in the EGL shader; ``antialias="msaa"`` is treated as ``edges``. Slower than llvmpipe (see
 docs/benchmarks/outputs.md) but needs nothing beyond numpy.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psfa.render.scene import LIGHT_DIRECTIONS, RenderConfig, VertexNormals, camera_matrices
+from psfa.render.scene import LIGHT_DIRECTIONS, RenderConfig, VertexNormals, camera_matrices, smooth_silhouette
 
 
 class SoftwareFaceRenderer:
@@ -74,7 +74,8 @@ class SoftwareFaceRenderer:
         img = np.empty((s * s, 3), np.uint8)
         img[:] = self._background
         img[pix] = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
-        return img.reshape(s, s, 3)
+        img = img.reshape(s, s, 3)
+        return img if self.config.antialias == "none" else smooth_silhouette(img, self._background)
 
     def _vertex_colors(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lit colour per vertex, front and back side (Gouraud shading: lighting at the vertices)."""

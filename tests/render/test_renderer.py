@@ -73,8 +73,8 @@ def test_colored_is_unlit(renderer: FaceRenderer, topology: Topology) -> None:
 def test_bad_render_config() -> None:
     with pytest.raises(ValueError, match="even"):
         RenderConfig(size=255)
-    with pytest.raises(ValueError, match="samples"):
-        RenderConfig(samples=3)
+    with pytest.raises(ValueError, match="antialias"):
+        RenderConfig(antialias="ssaa")
 
 
 def test_missing_egl_names_the_packages(monkeypatch: pytest.MonkeyPatch) -> None:

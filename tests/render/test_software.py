@@ -19,7 +19,7 @@ from psfa.topology import Topology
 
 
 def test_matches_egl(topology: Topology, egl: None) -> None:
-    cfg = RenderConfig(size=192, samples=0)
+    cfg = RenderConfig(size=192, antialias="none")
     v = topology.template + jaw_open(topology, np.array([8.0]))[0]
     with FaceRenderer(topology.template, topology.triangles, cfg) as r:
         ref, ref_wire = r.shaded(v).astype(np.int16), r.shaded(v, wireframe=True).astype(np.int16)
