@@ -27,15 +27,26 @@ def shared_data_dir() -> Path | None:
     return root if (root / "MANIFEST.tsv").is_file() else None
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory (VmHWM). Unlike ``ru_maxrss`` it restarts at ``exec``, so a
+    spawned child does not report its parent's peak."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def _timed_track(path: str, config_kw: dict, queue) -> None:  # noqa: ANN001
     """Child process: track once and report wall and CPU seconds, frames and peak RSS."""
-    import resource
     import time
 
     from psfa.topology import get_topology
     from psfa.tracking import TrackConfig, track
 
     get_topology()
+    base_rss = peak_rss_mb()
     cpu0 = time.process_time()
     t0 = time.perf_counter()
     rec = track(path, config=TrackConfig(**config_kw))
@@ -43,7 +54,7 @@ def _timed_track(path: str, config_kw: dict, queue) -> None:  # noqa: ANN001
     cpu = time.process_time() - cpu0
     q = rec.quality
     queue.put({"wall_s": wall, "cpu_s": cpu, "source_frames": q["source_frames"], "timings": q["timings_s"],
-               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+               "peak_rss_mb": peak_rss_mb(), "rss_before_mb": base_rss,
                "jitter_stable_mm": q["jitter_stable_mm"], "tracked_fraction": q["tracked_fraction"],
                "resolution": q["resolution"]})
 
@@ -68,6 +79,7 @@ def measure_speed(path: Path, repeats: int, **config_kw) -> dict:
         "ms_per_frame_wall": round(1000 * wall / frames, 2),
         "landmarks_s": round(statistics.median(r["timings"]["landmarks"] for r in runs), 2),
         "wall_s": round(wall, 2), "peak_rss_mb": round(max(r["peak_rss_mb"] for r in runs), 1),
+        "rss_after_imports_mb": round(max(r["rss_before_mb"] for r in runs), 1),
         "tracked_fraction": runs[0]["tracked_fraction"], "jitter_stable_mm": runs[0]["jitter_stable_mm"],
         "two_minute_video_s": round(120 * 25 / (frames / wall), 1),
     }

@@ -9,8 +9,12 @@ import numpy as np
 
 
 def write_video(path: Path, frames, fps: float = 25.0, audio: np.ndarray | None = None, sample_rate: int = 16000,
-                crf: int = 12) -> Path:
-    """Encode ``frames`` (iterable of ``(H, W, 3)`` uint8 RGB) to H.264, with mono AAC ``audio`` if given."""
+                crf: int = 12, times: np.ndarray | None = None, audio_start_s: float = 0.0) -> Path:
+    """Encode ``frames`` (iterable of ``(H, W, 3)`` uint8 RGB) to H.264, with mono AAC ``audio`` if given.
+
+    ``times`` (s) gives each frame its own timestamp (variable frame rate); ``audio_start_s`` starts
+    the audio stream later than the video.
+    """
     import av
 
     frames = list(frames)
@@ -19,12 +23,18 @@ def write_video(path: Path, frames, fps: float = 25.0, audio: np.ndarray | None 
         vs = out.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
         vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
         vs.options = {"crf": str(crf), "preset": "veryfast"}
+        if times is not None:
+            vs.codec_context.time_base = Fraction(1, 1000)
         as_ = None
         if audio is not None:
             as_ = out.add_stream("aac", rate=sample_rate)
             as_.layout = "mono"
-        for im in frames:
-            for pkt in vs.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format="rgb24")):
+        for k, im in enumerate(frames):
+            vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format="rgb24")
+            if times is not None:
+                vf.pts = int(round(times[k] * 1000))
+                vf.time_base = Fraction(1, 1000)
+            for pkt in vs.encode(vf):
                 out.mux(pkt)
         for pkt in vs.encode(None):
             out.mux(pkt)
@@ -35,7 +45,7 @@ def write_video(path: Path, frames, fps: float = 25.0, audio: np.ndarray | None 
                 chunk = pcm[k : k + step]
                 fr = av.AudioFrame.from_ndarray(chunk[None, :], format="s16", layout="mono")
                 fr.sample_rate = sample_rate
-                fr.pts = k
+                fr.pts = k + int(round(audio_start_s * sample_rate))
                 for pkt in as_.encode(fr):
                     out.mux(pkt)
             for pkt in as_.encode(None):
