@@ -19,7 +19,8 @@ EXPORT = (40.0, 100.0)
 
 def run_animate(run: JobRun) -> None:
     from psfa.audio.decode import load_audio
-    from psfa.inference import pipeline
+
+    from worker import inference as cached
 
     ctx, job = run.ctx, run.job
     assert job is not None
@@ -41,7 +42,7 @@ def run_animate(run: JobRun) -> None:
             ctx.storage.download_to(audio_art.storage_key, local)
             audio = load_audio(local)
     with run.stage("animate", *INFER):
-        anim = pipeline.animate(audio, checkpoint, style.code, progress=run.progress)
+        anim = cached.animate(ctx, audio, checkpoint, style.code, progress=run.progress)
     artifacts: list[Artifact] = []
     outputs = list(inp.get("outputs") or ["npz"])
     with run.stage("export", *EXPORT):

@@ -92,6 +92,30 @@ def test_animate_audio_to_npz_and_mp4(stack, enrolled, shared_data) -> None:
     assert part.status_code == 206 and len(part.content) == 100
 
 
+def test_cached_animate_equals_the_pipeline(stack, enrolled, shared_data) -> None:
+    from psfa.audio.decode import load_audio
+    from psfa.inference import pipeline
+    from sqlalchemy import select
+
+    from service.registry.models import StyleVersion
+    from worker import inference
+    from worker.context import WorkerContext
+
+    _, job, _ = enrolled
+    reg, storage = stack.api.app.state.registry, stack.api.app.state.storage
+    with reg.session() as s:
+        sv = s.scalar(select(StyleVersion).where(StyleVersion.id == job["output"]["style_version_id"]))
+    ck = storage.local_path(sv.checkpoint_key)
+    audio = load_audio(shared_data / "audio" / "a_en_ljspeech_LJ001-0001.wav")
+    ctx = WorkerContext(stack.settings, reg, storage)
+    a = inference.animate(ctx, audio, ck, sv.code)
+    b = pipeline.animate(audio, ck, sv.code)
+    assert inference.load(ctx, ck) is inference.load(ctx, ck)  # loaded once
+    np.testing.assert_array_equal(a.displacements, b.displacements)
+    np.testing.assert_array_equal(a.identity, b.identity)
+    assert a.topology == b.topology and a.fps == b.fps
+
+
 def test_text_animation_with_webhook(stack, enrolled) -> None:
     from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
     import threading
