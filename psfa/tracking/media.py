@@ -82,39 +82,26 @@ def probe(path: Path) -> MediaInfo:
         )
 
 
-def decode_audio(path: Path, sample_rate: int = 16000, video_start_s: float = 0.0,
+def decode_audio(path: Path, sample_rate: int = 16000, video_start_s: float = 0.0, audio_start_s: float | None = None,
                  offset_s: float = 0.0, duration_s: float | None = None) -> np.ndarray:
     """Decode the first audio stream to ``(S,)`` float32 mono at ``sample_rate``, on the video clock.
 
-    Audio that starts before the first video frame is trimmed, audio that starts later is padded
-    with silence; ``offset_s`` delays the audio further (negative: earlier). With ``duration_s`` the
-    result is cut or zero-padded to exactly ``round(duration_s * sample_rate)`` samples.
+    Decoding is :func:`psfa.audio.decode.load_audio` (the same decoder, downmix and clipping as every
+    other audio path in PSFA, so training and inference features match). Audio that starts before the
+    first video frame is trimmed, audio that starts later is padded with silence (``audio_start_s`` /
+    ``video_start_s``: the streams' start times); ``offset_s`` delays the audio further (negative:
+    earlier). With ``duration_s`` the result is cut or zero-padded to ``round(duration_s * sample_rate)``.
     """
-    import av
+    from psfa.audio.decode import load_audio
 
-    chunks: list[np.ndarray] = []
-    first_time: float | None = None
-    with _open(path) as container:
-        if not container.streams.audio:
-            raise InputMediaError(f"{Path(path).name} has no audio track; enrollment needs the voice", code="no-audio")
-        stream = container.streams.audio[0]
-        resampler = av.AudioResampler(format="flt", layout="mono", rate=sample_rate)
-        try:
-            for frame in container.decode(stream):
-                if first_time is None and frame.time is not None:
-                    first_time = float(frame.time)
-                for out in resampler.resample(frame):
-                    chunks.append(out.to_ndarray().reshape(-1).copy())
-            for out in resampler.resample(None):
-                chunks.append(out.to_ndarray().reshape(-1).copy())
-        except av.FFmpegError as exc:
-            if not chunks:
-                raise InputMediaError(f"{Path(path).name}: the audio track cannot be decoded ({exc})", code="no-audio") from exc
-            log.warning("%s: audio decoding stopped early: %s", path, exc)
-    audio = np.concatenate(chunks).astype(np.float32) if chunks else np.zeros(0, np.float32)
-    if audio.size == 0 or not np.any(audio):
-        raise InputMediaError(f"{Path(path).name}: the audio track is empty or silent", code="no-audio")
-    lead = (first_time if first_time is not None else 0.0) - video_start_s + offset_s
+    try:
+        audio = load_audio(path, sample_rate=sample_rate)
+    except InputMediaError as exc:
+        raise InputMediaError(f"{Path(path).name}: no usable audio track ({exc}); enrollment needs the voice",
+                              code="no-audio") from exc
+    if not np.any(audio):
+        raise InputMediaError(f"{Path(path).name}: the audio track is silent", code="no-audio")
+    lead = (audio_start_s if audio_start_s is not None else video_start_s) - video_start_s + offset_s
     shift = int(round(lead * sample_rate))
     if shift > 0:
         audio = np.concatenate([np.zeros(shift, np.float32), audio])

@@ -137,7 +137,7 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
         raise ValueError(f"only the {NUM_VERTICES}-vertex MediaPipe topology can be tracked, not {cfg.topology!r}")
 
     progress("audio", 0.01)
-    audio = decode_audio(path, cfg.sample_rate, info.video_start_s, cfg.av_offset_s)
+    audio = decode_audio(path, cfg.sample_rate, info.video_start_s, info.audio_start_s, cfg.av_offset_s)
     timings["audio"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
