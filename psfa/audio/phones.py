@@ -8,7 +8,6 @@ when alignment fails, are ``SIL``.
 
 from __future__ import annotations
 
-import ctypes
 import logging
 from dataclasses import asdict, dataclass
 
@@ -50,19 +49,7 @@ def espeak_pronunciation(word: str) -> str | None:
     """ARPAbet pronunciation of ``word`` from espeak-ng's phonemiser (``None`` if it yields nothing)."""
     from psfa.audio.espeak import get_engine
 
-    eng = get_engine()
-    lib = eng._lib
-    lib.espeak_TextToPhonemes.restype = ctypes.c_char_p
-    lib.espeak_TextToPhonemes.argtypes = [ctypes.POINTER(ctypes.c_char_p), ctypes.c_int, ctypes.c_int]
-    with eng._lock:
-        lib.espeak_SetVoiceByName(b"en-us")
-        buf = ctypes.c_char_p(word.encode())
-        parts = []
-        while buf.value:
-            out = lib.espeak_TextToPhonemes(ctypes.byref(buf), 0, ord(" ") << 8)
-            if not out:
-                break
-            parts.append(out.decode("ascii", "replace"))
+    parts = [get_engine().text_to_phonemes(word)]
     arpa = []
     for ph in " ".join(parts).split():
         ph = ph.strip("',%=")
