@@ -119,11 +119,9 @@ def run(out_dir: Path, quick: bool = False) -> dict:
     speed["render_encode_shaded_msaa4_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
     with FaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512)) as r:
         verts = anim.vertices()
-        frames = []
-        dt = _median_time(lambda: frames.append([r.shaded(v) for v in verts]), repeats)
+        dt = _median_time(lambda: [r.shaded(v) for v in verts], repeats)  # frames are dropped at once
         speed["render_only_shaded_fps"] = round(t_frames / dt, 1)
-        last = frames[-1]
-        frames.clear()
+        last = [r.shaded(v) for v in verts]  # kept for the encode-only measurement
     from psfa.render.software import SoftwareFaceRenderer
 
     sw = SoftwareFaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512))
