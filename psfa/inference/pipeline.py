@@ -43,9 +43,14 @@ def default_base_model() -> Path:
 
 
 def _stage(progress: Progress | None, stage: str, lo: float, hi: float) -> Progress:
+    """Map a sub-task's ``(inner_stage, fraction)`` onto ``[lo, hi]`` of the whole call, never going back."""
+    last = [lo]
+
     def report(_inner: str, fraction: float) -> None:
+        value = max(last[0], lo + (hi - lo) * min(1.0, max(0.0, fraction)))
+        last[0] = value
         if progress:
-            progress(stage, lo + (hi - lo) * min(1.0, max(0.0, fraction)))
+            progress(stage, value)
     return report
 
 
@@ -79,7 +84,7 @@ def default_aux_corpus(work_dir: Path) -> Corpus | None:
 
 def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", transcript: str | None = None,
            progress: Progress | None = None, base_model: Path | str | None = None, aux_corpora=(),
-           subject_id: str = "subject", device: str = "auto") -> EnrollResult:
+           subject_id: str = "subject", device: str = "auto", threads: int | None = None) -> EnrollResult:
     """Track (if given a video) -> clips -> fine-tune the base model -> style code -> checkpoint.
 
     Args:
@@ -89,6 +94,7 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
             other preset name (from scratch when the preset says so).
         base_model: base checkpoint for fine-tuning presets (default :func:`default_base_model`).
         aux_corpora: extra corpora (folders or ``Corpus``) replayed with the subject.
+        threads: torch threads while training (``None``: unchanged; 1 is fastest on a busy 2-core box).
     """
     from psfa.training.checkpoint import TopologyMismatchError, read_meta
     from psfa.training.loop import train
@@ -131,7 +137,7 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     report("prepare", 1.0)
     out = work_dir / "model"
     result = train(config, corpora, out, init=init, subjects=[subject_id] if config.subject_only else None,
-                   progress=_stage(progress, "train", 0.35, 0.95), device=device, identity=rec.identity,
+                   progress=_stage(progress, "train", 0.35, 0.95), device=device, identity=rec.identity, threads=threads,
                    extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source})
     style_report = _stage(progress, "style", 0.95, 1.0)
     style_report("style", 0.0)

@@ -18,7 +18,7 @@ from psfa.topology import Topology, get_topology
 from psfa.training.basis import collect_frames, pca_basis
 from psfa.training.checkpoint import (check_topology, load_checkpoint, load_optimizer_state, read_meta,
                                       save_checkpoint)
-from psfa.training.device import resolve_device
+from psfa.training.device import resolve_device, torch_threads
 from psfa.training.presets import TrainConfig
 from psfa.training.step import train_step
 
@@ -93,7 +93,8 @@ def initial_model(config: TrainConfig, corpora: list[Corpus], topology: Topology
 
 def train(config: TrainConfig, corpora: list[Corpus], out_dir: Path | str, *, init: Path | str | None = None,
           subjects: list[str] | None = None, progress: Progress | None = None, resume: bool = False,
-          device: str = "auto", identity: np.ndarray | None = None, extra_meta: dict | None = None) -> TrainResult:
+          device: str = "auto", identity: np.ndarray | None = None, extra_meta: dict | None = None,
+          threads: int | None = None) -> TrainResult:
     """Train (or fine-tune from ``init``) and write a checkpoint folder at ``out_dir``.
 
     Args:
@@ -103,12 +104,17 @@ def train(config: TrainConfig, corpora: list[Corpus], out_dir: Path | str, *, in
         subjects: restrict training to these subjects (``baseline`` trains on one subject).
         progress: ``progress(stage, fraction)``; stages ``prepare``, ``train``, ``save``.
         resume: continue from the optimiser state saved in ``out_dir``.
+        threads: torch intra-op threads for this call (``None``: unchanged; see ``torch_threads``).
     Returns:
         a :class:`TrainResult`; the resolved config is ``out_dir/config.json``.
     """
+    with torch_threads(threads):
+        return _train(config, corpora, Path(out_dir), init, subjects, progress, resume, device, identity, extra_meta)
+
+
+def _train(config, corpora, out_dir, init, subjects, progress, resume, device, identity, extra_meta) -> TrainResult:
     from psfa.audio.features import get_featurizer
 
-    out_dir = Path(out_dir)
     report = progress or (lambda stage, fraction: None)
     report("prepare", 0.0)
     seed_everything(config.seed)
@@ -120,7 +126,10 @@ def train(config: TrainConfig, corpora: list[Corpus], out_dir: Path | str, *, in
     if resume and (out_dir / "train_state.json").is_file():
         check_topology(read_meta(out_dir), topology.name, topology.num_vertices, out_dir)
         ck = load_checkpoint(out_dir)
-        model, config = ck.model, ck.train_config
+        # the saved run's settings, with the new call's limits (so a run can be extended)
+        model = ck.model
+        config = replace(ck.train_config, epochs=config.epochs, max_steps=config.max_steps,
+                         max_seconds=config.max_seconds)
         log.info("resuming %s", out_dir)
     else:
         resume = False

@@ -142,7 +142,7 @@ def _presets() -> dict[str, TrainConfig]:
     paper = TrainConfig(name="paper", model=_paper_model())
     out = {
         "paper": paper,
-        "base": TrainConfig(name="base", model=_base_model(), epochs=12, lr=3e-4, decay_after=6, batch_pairs=8),
+        "base": TrainConfig(name="base", model=_base_model(), epochs=6, lr=3e-4, decay_after=4, batch_pairs=8),
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
                             batch_pairs=8, max_steps=250, max_seconds=270.0),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,

@@ -39,3 +39,11 @@ def fake_batch(b: int = 2, length: int = 28, n: int = 468, d: int = 40, seed: in
 def make_batch():
     """PairBatch-shaped random tensors (the contract of psfa.data.sampler)."""
     return fake_batch
+
+
+@pytest.fixture(scope="session")
+def synth_corpus(tmp_path_factory):
+    """3 subjects x 3 sentences of the synthetic corpus (a few seconds to make)."""
+    from psfa.data.synth import make_corpus
+
+    return make_corpus(tmp_path_factory.mktemp("synth") / "corpus", subjects=3, sentences=3, seed=0)

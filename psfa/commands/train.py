@@ -1,0 +1,93 @@
+"""``psfa train --preset P --corpus DIR [--subject REC] -o CKPT``: train or fine-tune the method.
+
+The base model shipped in ``psfa/assets/base`` is built with::
+
+    psfa corpus synth -o CORPUS --subjects 8 --sentences 12
+    psfa train --preset base --corpus CORPUS -o psfa/assets/base
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from psfa.errors import UserError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from psfa.training.presets import preset_names
+
+    p = sub.add_parser("train", help="train (or fine-tune) the audio-to-motion model on corpora")
+    p.add_argument("--preset", default="fast", help=f"one of {', '.join(preset_names())} (default fast)")
+    p.add_argument("--corpus", type=Path, action="append", default=[], metavar="DIR",
+                   help="corpus folder (repeatable)")
+    p.add_argument("--subject", type=Path, action="append", default=[], metavar="REC",
+                   help="a recording folder of the subject (from `psfa track`), added as its own corpus")
+    p.add_argument("--subject-id", default="subject", help="subject id for --subject clips")
+    p.add_argument("--init", type=Path, default=None,
+                   help="checkpoint to fine-tune (presets that fine-tune default to the shipped base model)")
+    p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    p.add_argument("--max-steps", type=int, default=None, help="override the preset's step cap")
+    p.add_argument("--max-seconds", type=float, default=None, help="override the preset's time cap")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is fastest on a busy machine)")
+    p.add_argument("--resume", action="store_true", help="continue the run saved in -o")
+    p.add_argument("-o", "--out", type=Path, required=True, help="checkpoint folder to write")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from psfa.data.corpus import Corpus, CorpusError
+    from psfa.inference.pipeline import default_base_model
+    from psfa.training.loop import train
+    from psfa.training.presets import get_preset
+
+    overrides = {k: v for k, v in {"epochs": args.epochs, "max_steps": args.max_steps,
+                                   "max_seconds": args.max_seconds, "seed": args.seed}.items() if v is not None}
+    config = get_preset(args.preset, **overrides)
+    corpora = []
+    try:
+        corpora = [Corpus(c) for c in args.corpus]
+    except CorpusError as exc:
+        raise UserError(str(exc)) from exc
+    identity = None
+    for k, rec_dir in enumerate(args.subject):
+        from psfa.tracking.recording import Recording, RecordingError
+
+        try:
+            rec = Recording.load(rec_dir)
+        except RecordingError as exc:
+            raise UserError(str(exc)) from exc
+        root = args.out.parent / f".{args.out.name}-subject{k}"
+        corpus = Corpus.create(root, rec.topology)
+        for clip in rec.to_clips(args.subject_id):
+            corpus.add(clip)
+        corpora.insert(0, corpus)
+        identity = rec.identity
+    if not corpora:
+        raise UserError("give at least one --corpus or --subject")
+    init = args.init
+    if init is None and config.init == "base":
+        init = default_base_model()
+    subjects = [args.subject_id] if config.subject_only and args.subject else None
+    bar = tqdm(total=1000, desc=f"train {config.name}", file=sys.stderr, disable=not sys.stderr.isatty())
+
+    def progress(stage: str, fraction: float) -> None:
+        bar.set_description(f"{stage} {config.name}")
+        bar.update(max(0, int(1000 * fraction) - bar.n) if stage == "train" else 0)
+
+    try:
+        result = train(config, corpora, args.out, init=init, subjects=subjects, progress=progress,
+                       resume=args.resume, device=args.device, identity=identity, threads=args.threads)
+    finally:
+        bar.close()
+    sys.stdout.write(json.dumps({"checkpoint": str(result.checkpoint_dir), "steps": result.steps,
+                                 "seconds": round(result.seconds, 1),
+                                 "windows_per_second": round(result.windows_per_second, 2),
+                                 "metrics": result.metrics}, indent=1) + "\n")
+    return 0

@@ -1,0 +1,44 @@
+"""enroll (preset tiny) on a synthetic recording, then animate: end to end, well under a minute."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from psfa.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def recording():
+    from psfa.bench.method import synthetic_recording
+
+    rec, _ = synthetic_recording(8.0, seed=3)
+    return rec
+
+
+def test_enroll_tiny_then_animate(recording, tmp_path):
+    from psfa.inference.pipeline import animate, enroll, read_style
+
+    seen = []
+    t0 = time.perf_counter()
+    res = enroll(recording, tmp_path / "work", preset="tiny", progress=lambda s, f: seen.append((s, f)), threads=1)
+    took = time.perf_counter() - t0
+    assert took < 60, took
+    assert len(res.style_code) == 8 and np.isfinite(res.style_code).all()
+    assert (res.checkpoint_dir / "model.safetensors").is_file()
+    assert read_style(res.checkpoint_dir / "style.json") == pytest.approx(res.style_code)
+    assert res.metrics["steps"] == 6 and res.metrics["avd_l_mm_train_clips"] > 0
+    fractions = [f for _, f in seen]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert {s for s, _ in seen} >= {"prepare", "train", "style"}
+
+    audio = recording.audio[: 16000 * 3]
+    anim = animate(audio, res.checkpoint_dir, res.style_code)
+    assert anim.displacements.shape == (75, 468, 3) and anim.fps == 25.0
+    np.testing.assert_array_equal(anim.identity, recording.identity)
+    streamed = animate(audio, res.checkpoint_dir, res.style_code, chunk=20)
+    np.testing.assert_allclose(streamed.displacements, anim.displacements, atol=1e-5)
+    with pytest.raises(UserError, match="style code has 3 values"):
+        animate(audio, res.checkpoint_dir, [0.0, 1.0, 2.0])
