@@ -155,8 +155,7 @@ def retry_job(registry: Registry, job_id: str) -> Job:
             raise Problem("conflict", f"the subject {old.subject_id} of job {old.id} was deleted")
         if old.style_version_id and s.get(StyleVersion, old.style_version_id) is None:
             raise Problem("conflict", f"the style version {old.style_version_id} of job {old.id} was deleted")
-        pending = s.scalars(select(Job).where(Job.subject_id == old.subject_id, Job.id > old.id,
-                                              Job.status.notin_(TERMINAL)))
+        pending = s.scalars(select(Job).where(Job.subject_id == old.subject_id, Job.status.notin_(TERMINAL)))
         if any((j.input or {}).get("retry_of") == old.id for j in pending):
             raise Problem("conflict", f"job {old.id} was already retried and the retry is not finished")
         new = Job(id=new_id("job"), tenant_id=old.tenant_id, kind=old.kind, subject_id=old.subject_id,
