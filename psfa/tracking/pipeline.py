@@ -136,9 +136,11 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
     if topo.num_vertices != NUM_VERTICES:
         raise ValueError(f"only the {NUM_VERTICES}-vertex MediaPipe topology can be tracked, not {cfg.topology!r}")
 
+    timings["setup"] = time.perf_counter() - t0
     progress("audio", 0.01)
+    ta = time.perf_counter()
     audio = decode_audio(path, cfg.sample_rate, info.video_start_s, info.audio_start_s, cfg.av_offset_s)
-    timings["audio"] = time.perf_counter() - t0
+    timings["audio"] = time.perf_counter() - ta
 
     t1 = time.perf_counter()
     times, marks, counts, (w, h) = _landmark_pass(path, cfg, info.fps, header_s, progress,
