@@ -80,12 +80,13 @@ class Stack:
 
 @pytest.fixture(scope="module")
 def short_clip(shared_data, tmp_path_factory) -> Path:
-    """The first 15 s of v_tedlieu_01 (stream copy): cheaper tracking for the cancel and crash tests."""
+    """The first 22 s of v_tedlieu_01 (stream copy; tracking wants 20 s): cheaper for the cancel and crash
+    tests."""
     import imageio_ffmpeg
 
-    out = tmp_path_factory.mktemp("clips") / "tedlieu_15s.mp4"
+    out = tmp_path_factory.mktemp("clips") / "tedlieu_22s.mp4"
     subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-i",
-                    str(shared_data / "videos" / "v_tedlieu_01.mp4"), "-t", "15", "-c", "copy", str(out)], check=True)
+                    str(shared_data / "videos" / "v_tedlieu_01.mp4"), "-t", "22", "-c", "copy", str(out)], check=True)
     return out
 
 

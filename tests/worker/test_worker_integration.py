@@ -39,9 +39,13 @@ def _enroll(stack, video, name="ted"):
 
 
 @pytest.fixture(scope="module")
-def enrolled(stack, shared_data):
+def enrolled(stack, shared_data, artifacts_dir):
+    import json
+
     created = _enroll(stack, shared_data / "videos" / "v_tedlieu_01.mp4")
-    job, seen = _wait(stack, created["job"]["id"])
+    job, seen = _wait(stack, created["job"]["id"], timeout=400)
+    logs = stack.api.client.get(job["urls"]["logs"], headers=stack.api.h()).json()
+    (artifacts_dir / "service-enroll-job.json").write_text(json.dumps({"job": job, "logs": logs}, indent=2))
     assert job["status"] == "succeeded", (job["error"], stack.worker_log())
     return created, job, seen
 
@@ -159,7 +163,8 @@ def test_text_animation_with_webhook(stack, enrolled) -> None:
 def test_cancel_running_enroll(stack, short_clip) -> None:
     created = _enroll(stack, short_clip, "cancel-me")
     job_id = created["job"]["id"]
-    _wait(stack, job_id, until=lambda j: j["status"] == "running" and j["progress"]["percent"] > 3.5, timeout=120)
+    _wait(stack, job_id, until=lambda j: j["status"] in TERMINAL or (j["status"] == "running"
+                                                                    and j["progress"]["percent"] > 3.5), timeout=120)
     r = stack.api.client.post(f"/v1/jobs/{job_id}/cancel", headers=stack.api.h())
     assert r.status_code == 202
     job, _ = _wait(stack, job_id, timeout=60)
@@ -171,8 +176,9 @@ def test_cancel_running_enroll(stack, short_clip) -> None:
 def test_kill9_worker_during_training_then_recover(stack, short_clip) -> None:
     created = _enroll(stack, short_clip, "crash")
     job_id = created["job"]["id"]
-    _wait(stack, job_id, until=lambda j: j["status"] == "running" and j["progress"]["stage"] in ("prepare", "train"),
-          timeout=180)
+    job, _ = _wait(stack, job_id, until=lambda j: j["status"] in TERMINAL or (
+        j["status"] == "running" and j["progress"]["stage"] in ("prepare", "train")), timeout=180)
+    assert job["status"] == "running", job
     stack.kill9(stack.workers[0])
     # nothing half-made is visible while no worker runs
     subject = stack.api.client.get(f"/v1/subjects/{created['subject']['id']}", headers=stack.api.h()).json()
