@@ -110,6 +110,9 @@ def test_login_refuses_tenant_key_and_checks_csrf(live, browser, artifacts_dir) 
     ctx, page, console = _page(browser)
     try:
         page.goto(f"{live.url}/admin")
+        _shot(page, artifacts_dir, "login")
+        _check_accessible(page)
+        _check_phone(page, artifacts_dir, "login")
         page.get_by_label("API key").fill(live.keys["a"])
         page.get_by_role("button", name="Sign in").click()
         assert "not an admin key" in page.locator("#login-error").inner_text()
@@ -161,6 +164,12 @@ def test_failed_job_shows_its_error_and_can_be_retried(live, browser, artifacts_
         _shot(page, artifacts_dir, "jobs-failed")
         _check_accessible(page)
         _check_phone(page, artifacts_dir, "jobs")
+
+        page.goto(f"{live.url}/admin/subjects")
+        assert page.locator(f'#subjects-table [data-subject="{job["subject_id"]}"]').count() == 1
+        _shot(page, artifacts_dir, "subjects")
+        _check_accessible(page)
+        _check_phone(page, artifacts_dir, "subjects")
 
         page.goto(f"{live.url}/admin/jobs/{job_id}")
         logs = page.locator("#job-logs")
@@ -223,6 +232,12 @@ def test_tenant_page_shows_only_that_tenants_subjects(live, browser, artifacts_d
         _shot(page, artifacts_dir, "app-home")
         _check_accessible(page)
         _check_phone(page, artifacts_dir, "app-home")
+        own = sorted(subjects_b)[0]
+        page.goto(f"{live.url}/app/subjects/{own}")
+        assert page.locator("h1").inner_text().startswith("Ted to cancel")
+        _shot(page, artifacts_dir, "app-subject")
+        _check_accessible(page)
+        _check_phone(page, artifacts_dir, "app-subject")
         # another tenant's subject and job pages are not found, and the admin area stays closed
         other = sorted(subjects_a)[0]
         assert page.goto(f"{live.url}/app/subjects/{other}").status == 404
