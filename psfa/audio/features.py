@@ -208,9 +208,18 @@ def corpus_features(corpus: "Corpus", clip_id: str, featurizer: Featurizer) -> n
     The folder also holds ``config.json``; when the featurizer's settings differ the cache is rebuilt.
     Returns ``(F, D)`` float32.
     """
+    folder = corpus.feature_dir(featurizer.name)
+    try:
+        return _cached_features(corpus, clip_id, featurizer, folder)
+    except OSError as exc:  # a read-only corpus: compute without caching
+        log.debug("feature cache %s unusable (%s); computing in memory", folder, exc)
+        clip = corpus.load(clip_id)
+        return np.ascontiguousarray(featurizer(clip.audio, clip.transcript or None), dtype=np.float32)
+
+
+def _cached_features(corpus: "Corpus", clip_id: str, featurizer: Featurizer, folder) -> np.ndarray:
     from psfa.data.corpus import atomic_write_bytes, atomic_write_json
 
-    folder = corpus.feature_dir(featurizer.name)
     digest = config_digest(featurizer)
     stamp = folder / "config.json"
     if stamp.is_file():

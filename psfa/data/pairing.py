@@ -102,7 +102,10 @@ class AlignmentCache:
             result = video_time_map(fa, fb, a.frames, b.frames, self.featurizer.fps)
             buf = io.BytesIO()
             np.savez(buf, a_to_b=result[0].astype(np.float32), b_to_a=result[1].astype(np.float32))
-            atomic_write_bytes(path, buf.getvalue())
+            try:
+                atomic_write_bytes(path, buf.getvalue())
+            except OSError as exc:  # a read-only corpus: keep the alignment in memory only
+                log.debug("cannot cache alignment %s: %s", path, exc)
             result = (result[0].astype(np.float32), result[1].astype(np.float32))
         self._memory[(key_a, key_b)] = result
         return result

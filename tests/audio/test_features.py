@@ -107,3 +107,20 @@ def test_corpus_features_cache(tmp_path) -> None:
     changed = LogMel(n_mels=40, fmax=7000.0)  # ... until the settings change
     y = corpus_features(c, "s__a", changed)
     assert not np.array_equal(y, x + 1) and y.shape == x.shape
+
+
+
+def test_corpus_features_on_a_read_only_corpus(tmp_path, monkeypatch) -> None:
+    import psfa.data.corpus as corpus_mod
+    from psfa.data import Clip, Corpus
+
+    c = Corpus.create(tmp_path / "ro", "toy")
+    c.add(Clip(subject="s", sentence="a", transcript="", audio=_burst(0.2, total=1.0),
+               displacements=np.zeros((25, 2, 3)), topology="toy"))
+
+    def refuse(path, data):
+        raise PermissionError(13, "read-only file system", str(path))
+
+    monkeypatch.setattr(corpus_mod, "atomic_write_bytes", refuse)
+    x = corpus_features(Corpus(c.root), "s__a", LogMel())
+    assert x.shape == (50, 40) and not any((c.root / "features").glob("**/*.npy"))
