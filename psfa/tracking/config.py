@@ -19,7 +19,8 @@ class TrackConfig:
             refused ("multiple-faces").
         face_check_interval_s: how often a separate 2-face pass looks for a second face. 0 runs the
             video-mode tracker itself with ``max_num_faces=2`` on every frame (about 3x slower, measured).
-        min_face_px: median interpupillary distance in pixels below which the face is "too small".
+        min_face_px: median interpupillary distance in pixels below which the face is "too small"
+            (20 px, a face about 50 px wide: smaller faces still track but lose lip amplitude, measured).
         min_detection_confidence / min_tracking_confidence: passed to MediaPipe Face Mesh.
         max_interp_gap_s: untracked gaps up to this length are interpolated; longer ones are held
             (confidence 0) and :meth:`Recording.to_clips` cuts them out.
@@ -41,7 +42,7 @@ class TrackConfig:
     min_tracked_fraction: float = 0.5
     max_second_face_fraction: float = 0.2
     face_check_interval_s: float = 1.0
-    min_face_px: float = 12.0
+    min_face_px: float = 20.0
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
     max_interp_gap_s: float = 0.5

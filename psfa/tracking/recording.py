@@ -132,7 +132,7 @@ class Recording:
                    sample_rate=int(meta.get("sample_rate", SAMPLE_RATE)))
 
     # Clips --------------------------------------------------------------------------------------
-    def to_clips(self, subject_id: str, max_seconds: float = 10.0, min_seconds: float = 1.0,
+    def to_clips(self, subject_id: str, max_seconds: float = 10.0, min_seconds: float = 1.2,
                  name: str | None = None) -> list[Clip]:
         """Split at speech pauses into sentence-like clips (see :mod:`psfa.tracking.segment`).
 

@@ -18,7 +18,7 @@ class SegmentConfig:
     """Pause detection and piece length limits (seconds)."""
 
     max_seconds: float = 10.0
-    min_seconds: float = 1.0
+    min_seconds: float = 1.2  # a training window is 20 + 8 frames = 1.12 s
     min_pause_s: float = 0.2
     sentence_pause_s: float = 0.45
     margin_s: float = 0.16

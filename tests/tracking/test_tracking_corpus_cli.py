@@ -25,7 +25,7 @@ def test_add_videos_with_transcripts(shared_data: Path, tmp_path: Path) -> None:
     assert corpus.topology == "mediapipe468" and len(corpus) == len(infos)
     clip = corpus.load(infos[0].id)
     assert clip.displacements.shape[1:] == (468, 3) and clip.identity is not None
-    assert 1.0 <= clip.seconds <= 10.0
+    assert 1.2 <= clip.seconds <= 10.0
     assert len(" ".join(i.transcript for i in infos).split()) >= 5  # ~8 s of speech
     assert stages[-1] == ("done", 1.0) and all(0.0 <= f <= 1.0 for _, f in stages)
     fractions = [f for _, f in stages]

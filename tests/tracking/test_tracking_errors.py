@@ -88,3 +88,15 @@ def test_face_too_small(tmp_path: Path) -> None:
     assert _code(p, TrackConfig(min_seconds=1.0, min_face_px=80.0)) == "face-too-small"
     rec = track(p, config=TrackConfig(min_seconds=1.0))
     assert rec.quality["tracked_fraction"] == 1.0 and rec.quality["second_face_fraction"] == 0.0
+
+
+def test_tiny_face_is_refused_by_default(tmp_path: Path) -> None:
+    import cv2
+
+    small = cv2.resize(_face_crop(), (64, 64), interpolation=cv2.INTER_AREA)  # ~11 px between the eyes
+    frame = np.full((192, 192, 3), 128, np.uint8)
+    frame[40:104, 60:124] = small
+    p = write_video(tmp_path / "tiny.mp4", [frame] * 30, audio=speechlike_audio(1.2))
+    with pytest.raises(InputMediaError) as info:
+        track(p, config=SHORT)
+    assert info.value.code == "face-too-small" and "px between the eyes" in str(info.value)

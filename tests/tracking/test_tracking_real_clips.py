@@ -73,7 +73,7 @@ def test_save_load_and_clips(ted_recording: Recording, tmp_path) -> None:
     assert back.quality == rec.quality and back.topology == "mediapipe468"
     clips = back.to_clips("tedlieu", max_seconds=8.0)
     assert len(clips) >= 6
-    assert all(1.0 <= c.seconds <= 8.0 + 1e-6 for c in clips)
+    assert all(1.2 <= c.seconds <= 8.0 + 1e-6 for c in clips)
     assert sum(c.seconds for c in clips) > 0.6 * rec.seconds
     assert len({c.sentence for c in clips}) == len(clips)
     assert clips[0].sentence.startswith("v_tedlieu_01-")
