@@ -29,8 +29,9 @@ class TrainBudget:
     """
 
     preset: str = "base"
-    max_steps: int = 400
-    max_seconds: float = 150.0
+    max_steps: int = 150
+    max_seconds: float = 240.0
+    """A safety cap only: variants are compared at equal steps."""
     batch_pairs: int = 8
     lr: float | None = None
     seed: int = 0
@@ -58,7 +59,7 @@ class RealQualityConfig:
     """The quality protocol on a real person's clips (tracked, trained with auxiliary corpora)."""
 
     variants: tuple[str, ...] = REAL_VARIANTS
-    budget: TrainBudget = field(default_factory=lambda: TrainBudget(max_steps=400, max_seconds=180.0))
+    budget: TrainBudget = field(default_factory=lambda: TrainBudget(max_steps=150, max_seconds=240.0))
     synthetic_subjects: int = 4
     """The synthetic auxiliary corpus (what the service replays when no operator corpus is set)."""
     synthetic_sentences: int = 5
@@ -98,10 +99,10 @@ def synthetic_config(size: str = "default", variants: tuple[str, ...] | None = N
     cfg = SyntheticQualityConfig(size=size)
     if size == "quick":
         cfg = replace(cfg, subjects=3, sentences=6, heldout=1,
-                      budget=TrainBudget(preset="tiny", max_steps=30, max_seconds=12.0, batch_pairs=4, lr=1e-3))
+                      budget=TrainBudget(preset="tiny", max_steps=30, max_seconds=15.0, batch_pairs=4, lr=1e-3))
     elif size == "tiny":
         cfg = replace(cfg, subjects=2, sentences=3, heldout=1,
-                      budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=5.0, batch_pairs=2, lr=1e-3))
+                      budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=20.0, batch_pairs=2, lr=1e-3))
     if variants:
         cfg = replace(cfg, variants=check_variants(variants))
     return cfg
@@ -114,7 +115,7 @@ def real_config(size: str = "default", variants: tuple[str, ...] | None = None) 
         cfg = replace(cfg, budget=TrainBudget(preset="tiny", max_steps=30, max_seconds=15.0, batch_pairs=4, lr=1e-3),
                       synthetic_subjects=2, synthetic_sentences=3, render_seconds=4.0, render_size=128)
     elif size == "tiny":
-        cfg = replace(cfg, budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=5.0, batch_pairs=2, lr=1e-3),
+        cfg = replace(cfg, budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=20.0, batch_pairs=2, lr=1e-3),
                       synthetic_subjects=2, synthetic_sentences=2, render_seconds=1.0, render_size=64)
     if variants:
         cfg = replace(cfg, variants=check_variants(variants))
@@ -126,8 +127,15 @@ def speed_config(size: str = "default") -> SpeedConfig:
     if size == "quick":
         return SpeedConfig(audio_seconds=10.0, repeats=2, size=size)
     if size == "tiny":
-        return SpeedConfig(audio_seconds=2.0, repeats=1, presets=("tiny",), topics=(), size=size)
+        return SpeedConfig(audio_seconds=1.0, repeats=1, presets=("tiny",), topics=(), size=size)
     return SpeedConfig()
+
+
+def with_budget(cfg, preset: str | None = None, steps: int | None = None, seconds: float | None = None):
+    """``cfg`` (a synthetic or real config) with its training budget overridden where given."""
+    b = cfg.budget
+    b = replace(b, preset=preset or b.preset, max_steps=steps or b.max_steps, max_seconds=seconds or b.max_seconds)
+    return replace(cfg, budget=b)
 
 
 def check_variants(names) -> tuple[str, ...]:

@@ -81,10 +81,14 @@ def naive_frame(model, windows_t: np.ndarray, style) -> np.ndarray:
 
 
 def measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float) -> dict:
+    with torch.no_grad():
+        return _measure_network(preset, seconds, repeats, chunk, peak_flops)
+
+
+def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float) -> dict:
     from psfa.inference.generate import StreamingDecoder, audio_to_windows, generate
 
     model, feat = build_network(preset)
-    torch.set_grad_enabled(False)
     style = (np.zeros(model.config.decomposition.style_dim, np.float32)
              if model.decomposition.has_style else None)
     audio = test_audio(seconds)
@@ -102,7 +106,7 @@ def measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_
     # naive: every output frame recomputes its receptive field (H + 1 windows); timed on a sample
     h = model.history
     padded = np.concatenate([np.repeat(feat.silence[None, None], h, 0).repeat(windows.shape[1], 1), windows])
-    sample = min(frames, 100)
+    sample = min(frames, 25 if seconds < 5 else 100)
     t_naive = _median_seconds(lambda: [naive_frame(model, padded[t:t + h + 1], style) for t in range(sample)],
                               max(1, repeats - 1)) * frames / sample
     achieved = fpf * frames / t_net

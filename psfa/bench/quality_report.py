@@ -20,15 +20,17 @@ def _budget_sentence(variants: dict) -> str:
     if not steps:
         return ""
     return (f"each variant trained for {min(steps)}-{max(steps)} steps ({fmt(min(secs), 0)}-{fmt(max(secs), 0)} s of "
-            "training on this machine), a small fraction of the paper's 50 epochs")
+            "training on this machine), a small fraction of the paper's 50 epochs over a VOCASET-sized corpus")
 
 
 def _why(holds: bool | None, variants: dict, where: str) -> list[str]:
     if holds is not False:
         return []
-    lines = [f"**Why it does not reproduce on {where} (our reading):** {_budget_sentence(variants)}; with so little "
-             "training, the variants differ by less than their run-to-run noise, and a variant that sees fewer "
-             "terms (no swapping, a lookup table) converges faster early on."]
+    lines = [f"**Why it does not reproduce on {where} (our reading, not a measurement):** {_budget_sentence(variants)}. "
+             "This early in training the ranking says how fast each variant fits, not what it converges to: the "
+             "full model optimises six loss terms through two passes, while a lookup-table style or a "
+             "single-pass encoder has less to fit. No repeated seeds were run, so differences of a few "
+             "hundredths of a mm may be noise."]
     if "baseline" in variants:
         lines.append("`baseline` trains on the subject's data only, so on held-out sentences of the same "
                      "subject it is not penalised for cross-subject generalisation, which is where the style code "

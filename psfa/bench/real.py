@@ -78,15 +78,34 @@ def track_cached(path: Path, cache: Path):
 
     path = Path(path)
     if path.is_dir() and (path / "recording.npz").is_file():
-        return Recording.load(path)
+        rec = Recording.load(path)
+        ensure_transcript(rec)
+        return rec
     if not path.is_file():
         raise UserError(f"video {path} not found")
     st = path.stat()
     key = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{int(st.st_mtime)}".encode()).hexdigest()[:12]
     folder = cache / f"{path.stem}-{key}"
     if (folder / "recording.npz").is_file():
-        return Recording.load(folder)
-    return track(path, out_dir=folder, config=TrackConfig(min_seconds=1.0, max_seconds=600.0))
+        rec = Recording.load(folder)
+    else:
+        rec = track(path, out_dir=folder, config=TrackConfig(min_seconds=1.0, max_seconds=600.0))
+    if not rec.words:
+        ensure_transcript(rec)
+        rec.save(folder)
+    return rec
+
+
+def ensure_transcript(rec) -> None:
+    """Recognise the speech (pocketsphinx) when the recording has no transcript with word times."""
+    from psfa.tracking.asr import transcribe
+
+    if rec.words:
+        return
+    t = transcribe(rec.audio, rec.sample_rate)
+    rec.words = [(str(w), float(a), float(b)) for w, a, b in t.words]
+    rec.transcript = t.text
+    log.info("%s: transcribed %d words (no transcript came with the recording)", rec.source, len(rec.words))
 
 
 def slice_recording(rec, start_s: float, end_s: float | None):

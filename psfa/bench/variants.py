@@ -77,7 +77,7 @@ class TrainedVariant:
 
 
 def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subjects: list[str], out_dir: Path,
-                  identity: np.ndarray | None = None) -> TrainedVariant:
+                  identity: np.ndarray | None = None, device: str = "auto") -> TrainedVariant:
     """Train ``variant`` on ``corpora``; ``baseline`` trains one model per subject in ``subjects``."""
     from psfa.training.checkpoint import load_checkpoint
     from psfa.training.loop import train
@@ -90,7 +90,7 @@ def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subj
         for subject in subjects:
             cfg = variant_config(variant, budget, share)
             own = [c for c in corpora if c.clips_of(subject)]
-            res = train(cfg, own, out_dir / subject, subjects=[subject], identity=identity, device="cpu")
+            res = train(cfg, own, out_dir / subject, subjects=[subject], identity=identity, device=device)
             cks[subject] = load_checkpoint(res.checkpoint_dir)
             stats.append(res)
         info = {"models": len(stats), "steps": sum(r.steps for r in stats),
@@ -100,7 +100,7 @@ def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subj
         log.info("trained %s: %d models in %.0f s", variant, len(stats), time.perf_counter() - t0)
         return TrainedVariant(variant, cks, {}, info)
     cfg = variant_config(variant, budget)
-    res = train(cfg, corpora, out_dir, identity=identity, device="cpu")
+    res = train(cfg, corpora, out_dir, identity=identity, device=device)
     ck = load_checkpoint(res.checkpoint_dir)
     styles = {k: np.asarray(v, np.float32) for k, v in ck.meta.get("styles", {}).items()}
     info = {"models": 1, "steps": res.steps, "seconds": round(res.seconds, 2),

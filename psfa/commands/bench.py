@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="shared test data folder with videos/ (default ../shared/data when present)")
     q.add_argument("--no-real", action="store_true", help="skip the shared-data persons")
     q.add_argument("--no-synthetic", action="store_true", help="skip the synthetic corpus protocol")
+    q.add_argument("--preset", default=None, help="network preset every variant is built from (default: base)")
+    q.add_argument("--steps", type=int, default=None, help="training steps per variant (overrides the size)")
+    q.add_argument("--max-seconds", type=float, default=None, help="training time cap per variant")
     q.set_defaults(func=run_quality)
 
     s = bsub.add_parser("speed", help="tracking, training, inference RTF, FLOPs vs peak, render, API latency")
@@ -70,7 +73,7 @@ def _default_work(size: str) -> Path:
 
 
 def run_quality(args: argparse.Namespace) -> int:
-    from psfa.bench.config import REAL_VARIANTS, check_variants, real_config, synthetic_config
+    from psfa.bench.config import REAL_VARIANTS, check_variants, real_config, synthetic_config, with_budget
     from psfa.bench.quality import run_quality as run
     from psfa.bench.real import Person, Source, shared_data_persons
 
@@ -95,9 +98,12 @@ def run_quality(args: argparse.Namespace) -> int:
                 found, skipped = shared_data_persons(data)
                 persons, notes = found, notes + skipped
                 if size == "quick":
-                    persons = persons[:1]
-                    notes.append("quick: only the first shared-data person")
+                    persons = []
+                    notes.append("quick: the shared-data persons are skipped (run without --quick, or --person)")
     real = real_config(size, variants or REAL_VARIANTS) if persons else None
+    override = {"preset": args.preset, "steps": args.steps, "seconds": args.max_seconds}
+    synthetic = with_budget(synthetic, **override) if synthetic is not None else None
+    real = with_budget(real, **override) if real is not None else None
     bar = _progress_bar()
     run(out, work, synthetic, real, persons, args.aux, notes, progress=bar)
     sys.stderr.write("\n")
