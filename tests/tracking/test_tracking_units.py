@@ -89,11 +89,11 @@ def test_split_pieces_cuts_at_pauses_and_gaps() -> None:
 
 def _recording(frames: int = 200) -> Recording:
     rng = np.random.default_rng(3)
-    audio = _speech([(1.0, True), (0.8, False), (frames / 25 - 1.8, True)])
+    audio = _speech([(1.5, True), (0.8, False), (frames / 25 - 2.3, True)])
     return Recording(audio=audio, displacements=rng.standard_normal((frames, 468, 3)).astype(np.float32),
                      identity=np.zeros((468, 3)), head_pose=np.tile(np.eye(4), (frames, 1, 1)),
                      confidence=np.ones(frames), transcript="hello there general kenobi",
-                     words=[("hello", 0.1, 0.5), ("there", 0.5, 0.9), ("general", 2.0, 2.6), ("kenobi", 2.7, 3.3)],
+                     words=[("hello", 0.1, 0.5), ("there", 0.5, 1.4), ("general", 2.4, 3.0), ("kenobi", 3.1, 3.6)],
                      quality={"tracked_fraction": 1.0}, source="my video.mp4")
 
 
