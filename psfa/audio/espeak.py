@@ -134,8 +134,11 @@ def synth_many(items: list[tuple[str, Voice]], workers: int | None = None) -> li
         req = os.path.join(tmp, "requests.json")
         with open(req, "w") as f:
             json.dump([{"text": t, "voice": asdict(v)} for t, v in items], f)
+        env = dict(os.environ)  # the worker must import psfa even when it is not installed
+        package_parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (package_parent, env.get("PYTHONPATH", "")) if p)
         proc = subprocess.run([sys.executable, "-m", "psfa.audio.espeak_worker", req, str(workers)],
-                              capture_output=True, text=True)
+                              capture_output=True, text=True, env=env)
         out = []
         for k, (text, voice) in enumerate(items):
             base = os.path.join(tmp, str(k))

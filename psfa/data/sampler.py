@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -108,6 +108,17 @@ class PairSampler:
         self._features: dict[int, np.ndarray] = {}
 
     # Data ---------------------------------------------------------------------------------------
+    def prepare(self, progress: Callable[[str, float], None] | None = None) -> None:
+        """Load every clip and compute (or read) all features and DTW alignments now, not lazily."""
+        n = len(self.refs)
+        for k in range(n):
+            self.motion(k)
+            self.features(k)
+            for d in self.peers.get(k, []):
+                self.alignments.maps(self.refs[k], self.refs[d])
+            if progress:
+                progress("pairs", (k + 1) / n)
+
     def __len__(self) -> int:
         return -(-len(self.windows) // self.batch_pairs)
 

@@ -87,5 +87,8 @@ def test_alignments_are_cached(small_corpus, monkeypatch) -> None:
 
     monkeypatch.setattr(pairing, "video_time_map", lambda *a, **k: (_ for _ in ()).throw(AssertionError("recomputed")))
     fresh = PairSampler([small_corpus], LogMel(), 4, seed=0)
+    seen = []
+    fresh.prepare(progress=lambda stage, f: seen.append(f))  # everything is on disk already
+    assert seen[-1] == 1.0 and len(fresh._features) == len(fresh.refs)
     back = fresh.alignments.maps(fresh.refs[d], fresh.refs[k])  # reversed order, read from disk
     assert np.allclose(back[0], first[1]) and np.allclose(back[1], first[0])
