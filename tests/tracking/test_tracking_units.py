@@ -111,7 +111,7 @@ def test_recording_round_trip_and_clips(tmp_path: Path) -> None:
 
 
 def test_recording_validates(tmp_path: Path) -> None:
-    rec = _recording(50)
+    rec = _recording(100)
     with pytest.raises(RecordingError):
         Recording(audio=rec.audio, displacements=rec.displacements, identity=np.zeros((10, 3)),
                   head_pose=rec.head_pose, confidence=rec.confidence)
