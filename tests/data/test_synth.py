@@ -97,3 +97,20 @@ def test_subject_profiles_vary() -> None:
     assert len({s.voice.name for s in subs}) == 4
     assert len({s.style for s in subs}) == 4
     assert Subject.from_dict(subs[0].to_dict()) == subs[0]
+
+
+def test_anticipation_and_smoothness_change_timing() -> None:
+    from psfa.data.articulation import articulation_tracks, segments_from_phonemes
+
+    phonemes = [("_", 0.0, 0.2), ("w", 0.2, 0.3), ("u:", 0.3, 0.5), ("t", 0.5, 0.58), ("aa", 0.58, 0.8), ("_", 0.8, 1.2)]
+    segs = segments_from_phonemes(phonemes)
+    t = np.arange(0.0, 1.2, 0.001)
+    early, _ = articulation_tracks(segs, t, Style(anticipation=0.06))
+    late, _ = articulation_tracks(segs, t, Style(anticipation=0.0))
+    shifts = np.arange(0, 120)
+    err = [np.abs(early[: len(t) - s] - late[s:]).mean() for s in shifts]
+    assert abs(int(shifts[int(np.argmin(err))]) - 60) <= 3  # 60 ms earlier
+    smooth, _ = articulation_tracks(segs, t, Style(smoothness=1.6))
+    sharp, _ = articulation_tracks(segs, t, Style(smoothness=0.6))
+    speed = lambda p: np.abs(np.diff(p, axis=0)).max()  # noqa: E731
+    assert speed(smooth) < 0.8 * speed(sharp)
