@@ -1,9 +1,10 @@
 """OpenGL plumbing: an EGL context (from pyrender's EGL platform), shaders, a framebuffer, readback.
 
-pyrender's own forward pass (PBR shaders, 4x MSAA, colour *and* depth readback, one ``Mesh`` per
-upload) reached only 25-40 frames/s here for a 468-vertex face at 512x512 on Mesa llvmpipe, so the
-renderer draws with one small shader program instead and keeps one vertex buffer that is
-overwritten each frame (``glBufferSubData``). The context comes from ``pyrender.platforms.egl``, so
+pyrender's own forward pass (per-pixel PBR shading, 4x MSAA, colour *and* depth readback) reached
+6-10 frames/s here for a 468-vertex face at 512x512 on Mesa llvmpipe when a ``pyrender.Mesh`` is
+rebuilt per frame, and 25-40 frames/s with its vertex buffer patched in place, so the renderer
+draws with one small shader program instead and keeps one vertex buffer that is overwritten each
+frame (``glBufferSubData``); see docs/benchmarks/outputs.md. The context comes from ``pyrender.platforms.egl``, so
 the EGL setup is the one ``psfa doctor`` checks.
 
 Without EGL (no ``libEGL.so.1`` / Mesa drivers) rendering cannot start; :class:`RenderUnavailable`

@@ -1,8 +1,8 @@
 """A persistent offscreen face renderer: fixed frontal camera, soft three-point lighting.
 
 One :class:`FaceRenderer` is built per video: one EGL context, one shader program, one vertex
-buffer. A frame uploads the new positions, normals (and colours) of every triangle corner and reads
-back RGB. The wireframe overlay is drawn in the same pass from barycentric coordinates (no second
+buffer. A frame uploads the new positions, normals (and colours) of every triangle corner, lights
+them per vertex (Gouraud), rasterises, reads back RGB and smooths the mesh/background border. The wireframe overlay is drawn in the same pass from barycentric coordinates (no second
 line pass, which is slow on llvmpipe), anti-aliased with screen-space derivatives.
 """
 
