@@ -55,3 +55,18 @@ def test_helpers() -> None:
     assert labels[:3] == ["P", "P", "AA"] and labels[9:] == ["AA", "SIL", "SIL"]
     joint = get_featurizer("logmel+phones")
     assert joint.name == "logmel+phones" and joint.dim == 80 and joint.silence[40 + PHONES.index("SIL")] == 1.0
+
+
+@pytest.mark.shared_data
+def test_alignment_on_real_speech(shared_data, phones) -> None:
+    from psfa.audio.decode import load_audio
+
+    audio = load_audio(shared_data / "audio" / "a_en_jfk.flac")
+    text = "And so my fellow Americans, ask not what your country can do for you, ask what you can do for your country."
+    aligned = phones.align(audio, text)
+    speech = [(n, a, b) for n, a, b in aligned if n != "SIL"]
+    assert len(speech) >= 60
+    assert [a for n, a, _ in speech if n == "M"][:2] == pytest.approx([0.97, 1.68], abs=0.12)  # "my", "americans"
+    assert speech[-1][2] > 10.0 and speech[0][1] < 0.5
+    x = phones(audio, text)
+    assert x.shape == (550, 40) and x[:, PHONES.index("SIL")].mean() < 0.5
