@@ -65,8 +65,13 @@ def test_alignment_on_real_speech(shared_data, phones) -> None:
     text = "And so my fellow Americans, ask not what your country can do for you, ask what you can do for your country."
     aligned = phones.align(audio, text)
     speech = [(n, a, b) for n, a, b in aligned if n != "SIL"]
-    assert len(speech) >= 60
-    assert [a for n, a, _ in speech if n == "M"][:2] == pytest.approx([0.97, 1.68], abs=0.12)  # "my", "americans"
-    assert speech[-1][2] > 10.0 and speech[0][1] < 0.5
+    assert [n for n, _, _ in speech[:11]] == "AE N D S OW M AY F EH L OW".split()  # and so my fellow
+    starts = np.array([a for _, a, _ in aligned])
+    assert np.all(np.diff(starts) > 0) and aligned[-1][2] <= audio.size / 16000 + 0.02
+    # the aligner's pauses are quiet and its phones are not: it follows the audio
+    rms = lambda a, b: float(np.sqrt(np.mean(audio[int(a * 16000):int(b * 16000)] ** 2)))  # noqa: E731
+    pauses = [rms(a, b) for n, a, b in aligned[1:-1] if n == "SIL" and b - a > 0.1]
+    vowels = [rms(a, b) for n, a, b in speech if n in ("AE", "OW", "AY", "UW", "AA", "AO")]
+    assert pauses and np.median(pauses) < 0.3 * np.median(vowels)
     x = phones(audio, text)
     assert x.shape == (550, 40) and x[:, PHONES.index("SIL")].mean() < 0.5
