@@ -231,7 +231,8 @@ def style_swap_benchmark(work: Path, quick: bool, variants=("full", "naive-style
     base = replace(get_preset(preset), epochs=10_000, max_steps=steps, batch_pairs=4, name="bench", init="scratch")
     out = {"protocol": {"subjects": subjects, "sentences_per_subject": sentences, "held_out_clips": len(test_ids),
                         "train_clips": len(train_corpus), "steps": steps, "batch_windows": 2 * base.batch_pairs,
-                        "network": "fast/base (paper sizes, transformer d_ff 256)", "seed": base.seed}}
+                        "network": f"preset {preset!r} architecture, trained from scratch", "seed": base.seed,
+                        "lr": base.lr}}
     for v in variants:
         cfg = base if v == "full" else apply_ablation(base, v)
         t = time.perf_counter()
@@ -316,4 +317,67 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
         results["style_swap"] = style_swap_benchmark(work, quick)
     results["machine_after"] = _machine()
     (out_dir / "method.json").write_text(json.dumps(results, indent=1))
+    write_report(results, out_dir / "method.md")
     return results
+
+
+def _fmt(v, nd=3):
+    return "-" if v is None else (f"{v:,}" if isinstance(v, int) else f"{v:.{nd}f}" if isinstance(v, float) else str(v))
+
+
+def write_report(results: dict, path: Path) -> None:
+    """Markdown summary of :func:`run`'s results (numbers only from ``results``)."""
+    lines = ["# Method benchmark (psfa/bench/method.py)", ""]
+    m = results.get("machine", {})
+    lines += [f"Measured {results.get('started', '?')} on {m.get('cpus')} CPU cores, torch {m.get('torch')}, "
+              f"{m.get('torch_threads')} torch thread(s), CUDA {'yes' if m.get('cuda') else 'no'}; "
+              f"load average at start {m.get('load_average_1_5_15')} and at the end "
+              f"{results.get('machine_after', {}).get('load_average_1_5_15')} (the machine was shared with "
+              "other engineers' jobs, so every speed figure is a pessimistic median).", ""]
+    if "parameters" in results:
+        lines += ["## Parameters", "", "| preset | total | E_A | E_C | E_S | D |", "|---|---|---|---|---|---|"]
+        for k, p in results["parameters"].items():
+            lines.append(f"| {k} | {_fmt(p['total'])} | {_fmt(p['audio_encoder'])} | {_fmt(p['content_encoder'])} | "
+                         f"{_fmt(p['style_encoder'])} | {_fmt(p['decoder'])} |")
+        lines.append("")
+    if "inference" in results:
+        lines += ["## Network inference on CPU (audio windows -> displacements, 25 fps)", "",
+                  "| preset | audio s | median s | real-time factor | streaming (chunks of 20) |", "|---|---|---|---|---|"]
+        for k, r in results["inference"].items():
+            lines.append(f"| {k} | {r['audio_seconds']} | {r['median_s']} | {r['rtf']}x | {r['streaming_chunk20_rtf']}x |")
+        lines.append("")
+    if "training" in results:
+        lines += ["## Training throughput (joint two-pass step, real sampler batches)", "",
+                  "| preset | windows/s (median) | windows/step | frames/window | steps timed |", "|---|---|---|---|---|"]
+        for k, r in results["training"].items():
+            lines.append(f"| {k} | {r['windows_per_second_median']} | {r['windows_per_step']} | {r['window_frames']} | {r['steps']} |")
+        lines.append("")
+    if "fast_enroll" in results:
+        r = results["fast_enroll"]
+        lines += ["## `fast` enrollment of a new synthetic subject", "",
+                  f"Subject audio {r['subject_seconds']} s; wall time {r['wall_seconds']} s (target under 300 s) "
+                  f"for {r['steps']} fine-tuning steps at {r['windows_per_second']} windows/s; stage start times "
+                  f"(s): {r['stage_start_s']}; audio-driven AVD-L on its own clips {_fmt(r['avd_l_mm_train_clips'])} mm.", ""]
+    if "style_swap" in results:
+        s = results["style_swap"]
+        p = s["protocol"]
+        lines += ["## Style swap against exact ground truth (synthetic corpus, held-out sentences)", "",
+                  f"{p['subjects']} subjects x {p['sentences_per_subject']} sentences; {p['held_out_clips']} held-out clips "
+                  f"(2 per subject, never seen in training), {p['train_clips']} training clips; every variant trained "
+                  f"from scratch for {p['steps']} steps of {p['batch_windows']} windows ({p['network']}, seed {p['seed']}). "
+                  "For each held-out clip of subject p and each other subject q: the audio driven through the model "
+                  "with q's style code (from q's longest training clip) against the generator's exact rendering of "
+                  "that clip's timeline in q's style (`psfa.data.synth.restyle`). Mean per-vertex distance, mm.", "",
+                  "| variant | swap, face (mm) | swap, lips (mm) | content-path swap, face | own style, face | final loss | train s |",
+                  "|---|---|---|---|---|---|---|"]
+        for k, r in s.items():
+            if k == "protocol":
+                continue
+            lines.append(f"| {k} | {_fmt(r.get('swap_audio_mm'), 4)} | {_fmt(r.get('swap_audio_lips_mm'), 4)} | "
+                         f"{_fmt(r.get('swap_content_mm'), 4)} | {_fmt(r.get('self_audio_mm'), 4)} | "
+                         f"{_fmt(r.get('final_loss'), 2)} | {r.get('train_seconds')} |")
+        first = next((r for k, r in s.items() if k != "protocol"), {})
+        lines += ["", f"References: the clip left in its own style scores {_fmt(first.get('reference_unchanged_clip_mm'), 4)} mm "
+                  f"(lips {_fmt(first.get('reference_unchanged_clip_lips_mm'), 4)}); predicting no motion at all scores "
+                  f"{_fmt(first.get('reference_zero_motion_mm'), 4)} mm (lips {_fmt(first.get('reference_zero_motion_lips_mm'), 4)}).", ""]
+    path.write_text("\n".join(lines) + "\n")

@@ -1,0 +1,42 @@
+"""psfa train / style / animate on a tiny synthetic corpus."""
+
+from __future__ import annotations
+
+import json
+import wave
+
+import numpy as np
+
+from psfa.cli import main
+
+
+def test_train_style_animate(tmp_path, capsys):
+    from psfa.data.synth import make_corpus
+
+    corpus = make_corpus(tmp_path / "corpus", subjects=2, sentences=2, seed=4)
+    ck = tmp_path / "ck"
+    assert main(["train", "--preset", "tiny", "--corpus", str(corpus.root), "--max-steps", "2", "--threads", "1",
+                 "-o", str(ck)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] == 2 and (ck / "model.safetensors").is_file()
+    clip = corpus.infos[0]
+    style = tmp_path / "style.json"
+    assert main(["style", str(ck), str(corpus.root), "--clip", clip.id, "-o", str(style)]) == 0
+    assert len(json.loads(style.read_text())["style_code"]) == 8
+    audio = corpus.load(clip.id).audio
+    wav = tmp_path / "a.wav"
+    with wave.open(str(wav), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(16000)
+        w.writeframes((np.clip(audio, -1, 1) * 32767).astype("<i2").tobytes())
+    npz = tmp_path / "out.npz"
+    assert main(["animate", str(wav), "--model", str(ck), "--style", str(style), "-o", str(npz)]) == 0
+    from psfa.export.animation import Animation
+
+    anim = Animation.load_npz(npz)
+    assert anim.displacements.shape == (int(len(audio) / 640), 468, 3)
+    capsys.readouterr()
+    assert main(["style", str(tmp_path / "missing"), str(corpus.root), "-o", str(style)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert main(["train", "--preset", "nope", "--corpus", str(corpus.root), "-o", str(ck)]) == 2
