@@ -124,3 +124,37 @@ def test_corpus_features_on_a_read_only_corpus(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(corpus_mod, "atomic_write_bytes", refuse)
     x = corpus_features(Corpus(c.root), "s__a", LogMel())
     assert x.shape == (50, 40) and not any((c.root / "features").glob("**/*.npy"))
+
+
+class _Ones:
+    """A stand-in plug-in featurizer (e.g. a wav2vec2 model from a local path)."""
+
+    name, dim, fps = "ones", 3, 50.0
+    silence = np.zeros(3, np.float32)
+
+    def __init__(self, **kw) -> None:
+        self.kw = kw
+
+    def __call__(self, audio, transcript=None):
+        return np.ones((num_feature_frames(len(audio)), 3), np.float32)
+
+    def config(self) -> dict:
+        return {"name": self.name}
+
+
+def test_plugin_featurizers_through_entry_points(monkeypatch) -> None:
+    import psfa.audio.features as features
+
+    class EP:
+        name = "ones"
+
+        def load(self):
+            return _Ones
+
+    monkeypatch.setattr(features, "entry_points", lambda group: [EP()] if group == "psfa.featurizers" else [])
+    f = get_featurizer("ones", model_dir="/models/w2v")
+    assert isinstance(f, _Ones) and f.kw == {"model_dir": "/models/w2v"}
+    both = get_featurizer("logmel+ones")
+    assert both.dim == 43 and both(np.zeros(3200, np.float32)).shape == (10, 43)
+    with pytest.raises(UserError, match="available: logmel, phones, ones"):
+        get_featurizer("hubert")
