@@ -215,10 +215,13 @@ def test_cancel_a_running_job(live, browser, artifacts_dir, shared_data) -> None
         ctx.close()
 
 
-def test_tenant_page_shows_only_that_tenants_subjects(live, browser, artifacts_dir) -> None:
+def test_tenant_page_shows_only_that_tenants_subjects(live, browser, artifacts_dir, faceless_video) -> None:
+    for key in ("a", "b"):  # the earlier tests made one in each tenant, unless they were skipped
+        if not live.api("GET", "/v1/subjects", key)["items"]:
+            job = live.enroll(key, faceless_video, f"Fallback {key}")["job"]
+            live.api("POST", f"/v1/jobs/{job['id']}/cancel", "admin")
     subjects_a = {s["id"] for s in live.api("GET", "/v1/subjects", "a")["items"]}
     subjects_b = {s["id"] for s in live.api("GET", "/v1/subjects", "b")["items"]}
-    assert subjects_a and subjects_b, "the earlier tests create subjects in both tenants"
     ctx, page, console = _page(browser)
     try:
         _login(page, live, "app", "b")
@@ -234,7 +237,7 @@ def test_tenant_page_shows_only_that_tenants_subjects(live, browser, artifacts_d
         _check_phone(page, artifacts_dir, "app-home")
         own = sorted(subjects_b)[0]
         page.goto(f"{live.url}/app/subjects/{own}")
-        assert page.locator("h1").inner_text().startswith("Ted to cancel")
+        assert page.locator("h1").inner_text().startswith(live.api("GET", f"/v1/subjects/{own}", "b")["name"])
         _shot(page, artifacts_dir, "app-subject")
         _check_accessible(page)
         _check_phone(page, artifacts_dir, "app-subject")
