@@ -174,6 +174,65 @@ def bench_pairing(corpus_root: Path, quick: bool) -> dict:
     }
 
 
+def _shared_data() -> Path | None:
+    import os
+
+    root = Path(os.environ.get("PSFA_SHARED_DATA", Path(__file__).resolve().parents[3] / "shared" / "data"))
+    return root if (root / "MANIFEST.tsv").is_file() else None
+
+
+#: Real English speech clips of ../shared/data used for the domain-gap figure (clean ones).
+REAL_SPEECH = ("audio/a_en_jfk.flac", "audio/a_en_ljspeech_LJ001-0001.wav", "audio/a_en_ljspeech_LJ001-0003.wav",
+               "audio/a_en_voca_test_sentence.wav", "audio/a_en_codetalker_man.wav",
+               "audio/a_en_hdtf_RD_Radio31_000.wav", "audio/a_en_clean_narrative.wav")
+
+
+def bench_domain_gap(corpus_root: Path, quick: bool) -> dict:
+    """How far espeak-ng log-mel frames are from real speech: per-band effect sizes.
+
+    For each mel band, |mean_synthetic - mean_real| / pooled std over speech frames (frames above the
+    silence level); also the same figure between two halves of the real clips as a reference, and
+    the share of frames where the phones featurizer's output is speech (non-SIL) on real clips.
+    """
+    from psfa.audio.decode import load_audio
+    from psfa.audio.features import LogMel, corpus_features
+    from psfa.data.corpus import Corpus
+
+    root = _shared_data()
+    if root is None:
+        return {"status": "skipped", "reason": "../shared/data not found (set PSFA_SHARED_DATA)"}
+    lm = LogMel()
+    corpus = Corpus(corpus_root)
+    synth = np.concatenate([corpus_features(corpus, i.id, lm) for i in corpus.infos[: 40 if quick else 200]])
+    real_parts = [lm(load_audio(root / rel)) for rel in REAL_SPEECH if (root / rel).is_file()]
+    real = np.concatenate(real_parts)
+
+    def speech(x: np.ndarray) -> np.ndarray:
+        return x[x.mean(1) > lm.silence[0] + 0.3]
+
+    def effect(a: np.ndarray, b: np.ndarray) -> float:
+        pooled = np.sqrt(0.5 * (a.var(0) + b.var(0))) + 1e-6
+        return float(np.median(np.abs(a.mean(0) - b.mean(0)) / pooled))
+
+    s, r = speech(synth), speech(real)
+    half = len(real_parts) // 2
+    r1, r2 = speech(np.concatenate(real_parts[:half])), speech(np.concatenate(real_parts[half:]))
+    # separability: a linear discriminant trained on some clips, tested on others (balanced accuracy)
+    synth_clips = [speech(corpus_features(corpus, i.id, lm)) for i in corpus.infos[: 40 if quick else 200]]
+    s_train, s_test = np.concatenate(synth_clips[0::2]), np.concatenate(synth_clips[1::2])
+    real_sp = [speech(x) for x in real_parts]
+    r_train, r_test = np.concatenate(real_sp[0::2]), np.concatenate(real_sp[1::2])
+    mu0, mu1 = s_train.mean(0), r_train.mean(0)
+    cov = 0.5 * (np.cov(s_train.T) + np.cov(r_train.T)) + 1e-3 * np.eye(s_train.shape[1])
+    w = np.linalg.solve(cov, mu1 - mu0)
+    thr = 0.5 * (mu0 + mu1) @ w
+    acc = 0.5 * ((s_test @ w < thr).mean() + (r_test @ w >= thr).mean())
+    return {"real_clips": len(real_parts), "synthetic_frames": int(len(s)), "real_frames": int(len(r)),
+            "band_effect_size_synthetic_vs_real_median": round(effect(s, r), 3),
+            "band_effect_size_real_vs_real_median": round(effect(r1, r2), 3),
+            "frame_lda_balanced_accuracy_synthetic_vs_real": round(float(acc), 3)}
+
+
 def run(out_dir: Path, quick: bool) -> dict:
     """Run every measurement; write ``out_dir/corpus_audio.json``; return the results."""
     out_dir = Path(out_dir)
@@ -184,7 +243,9 @@ def run(out_dir: Path, quick: bool) -> dict:
         result["synthesis"] = bench_synthesis(work, quick)
         speech = _minute_of_speech(quick)
         result["features"] = bench_features(quick, speech)
-        result["pairing"] = bench_pairing(Path(result["synthesis"].pop("corpus")), quick)
+        corpus_root = Path(result["synthesis"].pop("corpus"))
+        result["pairing"] = bench_pairing(corpus_root, quick)
+        result["domain_gap"] = bench_domain_gap(corpus_root, quick)
     import os
 
     result["machine"]["load_average_1m_end"] = round(os.getloadavg()[0], 2)
