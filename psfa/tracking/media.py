@@ -126,7 +126,8 @@ def iter_frames(path: Path, max_long_side: int = 0, end_s: float | None = None) 
     """Yield the video's frames in order, one at a time (bounded memory).
 
     ``max_long_side`` > 0 downscales frames whose long side is larger (aspect ratio kept); frames at
-    or after ``end_s`` seconds are not decoded.
+    or after ``end_s`` seconds are not decoded. Frames with a display rotation (phone videos stored
+    sideways) are turned upright, as a player would show them.
     """
     import av
 
@@ -158,6 +159,9 @@ def iter_frames(path: Path, max_long_side: int = 0, end_s: float | None = None) 
                     image = frame.to_ndarray(format="rgb24", width=size[0], height=size[1])
                 else:
                     image = frame.to_ndarray(format="rgb24")
+                quarter = int(round(float(getattr(frame, "rotation", 0) or 0) / 90.0)) % 4
+                if quarter:  # phone videos: stored sideways with a display matrix; show them upright
+                    image = np.ascontiguousarray(np.rot90(image, k=-quarter))
                 yield TimedFrame(index=index, t=t, image=image)
                 index += 1
         except av.FFmpegError as exc:

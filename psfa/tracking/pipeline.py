@@ -162,7 +162,7 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
                               "the video must show one person", code="multiple-faces")
     ts = times[tracked]
     pts = landmarks_to_points(marks[tracked].astype(np.float64), w, h)
-    scale_to_src = info.width / w if w else 1.0
+    scale_to_src = max(info.width, info.height) / max(w, h) if w else 1.0  # frames may be rotated
     ipd_px = geo.interpupillary_px(pts) * scale_to_src
     face_w = np.ptp(pts[:, :NUM_VERTICES, 0], axis=1) * scale_to_src
     if float(np.median(ipd_px)) < cfg.min_face_px:

@@ -41,3 +41,15 @@ def test_audio_starting_late_is_padded(face_frames: np.ndarray, tmp_path: Path) 
     # 1024-sample priming, so the stream here starts 64 ms early (0.436 s)
     assert 0.40 < first < 0.56
     assert len(rec.audio) == rec.num_frames * 640
+
+
+@pytest.mark.parametrize("degrees", [90, -90])
+def test_sideways_phone_video_is_turned_upright(face_frames: np.ndarray, tmp_path: Path, degrees: int) -> None:
+    # stored turned by -degrees; the display matrix says: turn by +degrees to show it
+    stored = [np.ascontiguousarray(np.rot90(f, k=-degrees // 90)) for f in face_frames[:30]]
+    p = write_video(tmp_path / "phone.mp4", stored, audio=speechlike_audio(1.2), display_rotation=degrees)
+    rec = track(p, config=TrackConfig(min_seconds=1.0))
+    assert rec.quality["tracked_fraction"] == 1.0
+    pose = rec.head_pose[0, :3, :3].astype(np.float64)
+    up = pose @ np.array([0.0, 1.0, 0.0])  # the face's up axis in camera space (y up)
+    assert up[1] > 0.9 * np.linalg.norm(up)  # upright, not lying on its side

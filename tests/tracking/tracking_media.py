@@ -9,11 +9,13 @@ import numpy as np
 
 
 def write_video(path: Path, frames, fps: float = 25.0, audio: np.ndarray | None = None, sample_rate: int = 16000,
-                crf: int = 12, times: np.ndarray | None = None, audio_start_s: float = 0.0) -> Path:
+                crf: int = 12, times: np.ndarray | None = None, audio_start_s: float = 0.0,
+                display_rotation: int = 0) -> Path:
     """Encode ``frames`` (iterable of ``(H, W, 3)`` uint8 RGB) to H.264, with mono AAC ``audio`` if given.
 
     ``times`` (s) gives each frame its own timestamp (variable frame rate); ``audio_start_s`` starts
-    the audio stream later than the video.
+    the audio stream later than the video; ``display_rotation`` (degrees counter-clockwise) sets the
+    display matrix, as phones do for videos stored sideways.
     """
     import av
 
@@ -23,6 +25,8 @@ def write_video(path: Path, frames, fps: float = 25.0, audio: np.ndarray | None 
         vs = out.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
         vs.width, vs.height, vs.pix_fmt = w, h, "yuv420p"
         vs.options = {"crf": str(crf), "preset": "veryfast"}
+        if display_rotation:
+            vs.set_display_rotation(display_rotation)
         if times is not None:
             vs.codec_context.time_base = Fraction(1, 1000)
         as_ = None
