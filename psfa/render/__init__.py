@@ -1,18 +1,31 @@
-"""Offscreen rendering of mesh sequences and MP4 writing (pyrender on EGL, ffmpeg from imageio-ffmpeg).
+"""Offscreen rendering of mesh sequences and MP4 writing (EGL via pyrender's platform, ffmpeg from imageio-ffmpeg).
 
 ``render_mp4(animation, out_path, mode="shaded" | "wireframe" | "side_by_side", size=512, ...)``.
+OpenGL is imported only when a video is rendered, after ``PYOPENGL_PLATFORM=egl`` is chosen.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable
+
 from psfa.render.gl import EGL_PACKAGES, RenderUnavailable
 
+if TYPE_CHECKING:
+    import numpy as np
 
-def render_mp4(*args, **kwargs):  # noqa: ANN002, ANN003 - see psfa.render.video.render_mp4
-    """See :func:`psfa.render.video.render_mp4` (imported lazily: OpenGL must see EGL first)."""
+    from psfa.export.animation import Animation
+    from psfa.render.video import VideoConfig
+
+
+def render_mp4(animation: "Animation", out_path: Path | str, mode: str = "shaded", size: int = 512,
+               progress: Callable[[str, float], None] | None = None,
+               ground_truth: "Animation | np.ndarray | None" = None, config: "VideoConfig | None" = None) -> Path:
+    """Render to an H.264 + AAC MP4; see :func:`psfa.render.video.render_mp4`."""
     from psfa.render.video import render_mp4 as impl
 
-    return impl(*args, **kwargs)
+    return impl(animation, out_path, mode=mode, size=size, progress=progress, ground_truth=ground_truth,
+                config=config)
 
 
 __all__ = ["EGL_PACKAGES", "RenderUnavailable", "render_mp4"]
