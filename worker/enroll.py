@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 from sqlalchemy import func, select
 
@@ -44,7 +45,8 @@ def run_enroll(run: JobRun) -> None:
         ctx.storage.download_to(video.storage_key, local)
         check_video(local, ctx.settings.enroll_min_seconds, ctx.settings.enroll_max_seconds)
     with run.stage("track", *PIPELINE):
-        result = pipeline.enroll(local, work / "enroll", preset=inp.get("preset", "fast"),
+        recording = _tracked_recording(run, local, work)
+        result = pipeline.enroll(recording, work / "enroll", preset=inp.get("preset", "fast"),
                                  transcript=inp.get("transcript") or None, progress=run.progress,
                                  base_model=ctx.settings.base_model_dir, aux_corpora=tuple(ctx.settings.aux_corpora))
     sv_id = style_version_id(job.id)
@@ -77,6 +79,34 @@ def run_enroll(run: JobRun) -> None:
     if preview_error:
         output["preview_error"] = preview_error
     run.succeed(output)
+
+
+#: share of the pipeline's window that tracking takes (psfa.inference.pipeline reports track as 0-0.3)
+TRACK_SHARE = 0.3
+COMPLETE_MARKER = "complete.json"
+
+
+def _tracked_recording(run: JobRun, video: Path, work: Path) -> Path:
+    """Track the video, or reuse the tracking of an earlier attempt of this job (kept in the artifact
+    store with a completion marker written last), so a crash during training does not re-track."""
+    import json
+
+    ctx, job = run.ctx, run.job
+    key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/recordings/{job.id}"
+    folder = work / "recording"
+    if ctx.storage.exists(f"{key}/{COMPLETE_MARKER}"):
+        local = ctx.storage.fetch_dir(key, folder)  # a local store answers its own folder
+        run.log("reusing the tracking of an earlier attempt")
+        run.progress("track", TRACK_SHARE)
+        return local
+    from psfa.tracking import track  # imports MediaPipe: only when tracking is needed
+
+    ctx.storage.delete_prefix(key)
+    track(video, out_dir=folder, progress=lambda stage, f: run.progress("track", TRACK_SHARE * f))
+    ctx.storage.put_dir(key, folder)
+    (work / COMPLETE_MARKER).write_text(json.dumps({"job_id": job.id}))
+    ctx.storage.put_file(f"{key}/{COMPLETE_MARKER}", work / COMPLETE_MARKER)
+    return folder
 
 
 def _register(ctx: WorkerContext, job: Job, sv_id: str, ck_key: str, result) -> int:

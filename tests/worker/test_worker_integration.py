@@ -189,5 +189,6 @@ def test_kill9_worker_during_training_then_recover(stack, short_clip) -> None:
     assert job["attempts"] == 2
     logs = stack.api.client.get(f"/v1/jobs/{job_id}/logs", headers=stack.api.h()).json()["items"]
     assert any("was lost" in e["message"] for e in logs), logs
+    assert any("reusing the tracking" in e["message"] for e in logs), logs  # attempt 2 did not re-track
     subject = stack.api.client.get(f"/v1/subjects/{created['subject']['id']}", headers=stack.api.h()).json()
     assert subject["status"] == "ready" and len(subject["style_versions"]) == 1
