@@ -49,6 +49,7 @@ class JobRun:
         """Raises jobstate.ClaimRefused for duplicates, finished, canceled or exhausted jobs."""
         c = jobstate.claim(self.ctx.registry, self.job_id, self.worker, self.lease_s)
         self.job, self.attempt = c.job, c.attempt
+        self._set_current(self.job_id)
         self._thread = threading.Thread(target=self._renew_loop, name=f"lease-{self.job_id}", daemon=True)
         self._thread.start()
         return c.job
@@ -65,6 +66,20 @@ class JobRun:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
+        self._set_current(None)
+
+    def _set_current(self, job_id: str | None) -> None:
+        """Show the job on this worker's heartbeat row (``hostname:pid`` -> hostname)."""
+        from sqlalchemy import update
+
+        from service.registry.models import WorkerHeartbeat
+
+        try:
+            with self.ctx.registry.session() as s:
+                s.execute(update(WorkerHeartbeat).where(WorkerHeartbeat.hostname == self.worker.rsplit(":", 1)[0])
+                          .values(current_job_id=job_id))
+        except Exception:  # noqa: BLE001 - cosmetic; never fail a job for it
+            log.debug("could not update the heartbeat row", exc_info=True)
 
     # progress / cancellation ------------------------------------------------------------------
     def check_canceled(self) -> None:
