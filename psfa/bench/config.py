@@ -29,7 +29,7 @@ class TrainBudget:
     """
 
     preset: str = "base"
-    max_steps: int = 150
+    max_steps: int = 120
     max_seconds: float = 240.0
     """A safety cap only: variants are compared at equal steps."""
     batch_pairs: int = 8
@@ -59,7 +59,7 @@ class RealQualityConfig:
     """The quality protocol on a real person's clips (tracked, trained with auxiliary corpora)."""
 
     variants: tuple[str, ...] = REAL_VARIANTS
-    budget: TrainBudget = field(default_factory=lambda: TrainBudget(max_steps=150, max_seconds=240.0))
+    budget: TrainBudget = field(default_factory=lambda: TrainBudget(max_steps=120, max_seconds=240.0))
     synthetic_subjects: int = 4
     """The synthetic auxiliary corpus (what the service replays when no operator corpus is set)."""
     synthetic_sentences: int = 5

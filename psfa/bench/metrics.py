@@ -106,6 +106,9 @@ class ClosureResult:
     """Fraction of ground-truth closures where the prediction closes too."""
     pred_min_gap_mm: float
     gt_min_gap_mm: float
+    false_closure_rate: float = float("nan")
+    """Of the frames outside bilabial segments where the ground truth is open (gap >= threshold), the
+    fraction the prediction closes: a mouth that never opens has recall 1 and a false-closure rate 1."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -115,8 +118,15 @@ def closure_metrics(pred_gaps: list[np.ndarray], gt_gaps: list[np.ndarray], segm
                     threshold_mm: float) -> ClosureResult:
     """Compare the minimum gap of prediction and ground truth within every bilabial frame span."""
     mp, mg = [], []
+    open_total, open_closed = 0, 0
     for p, g, segs in zip(pred_gaps, gt_gaps, segments):
         t = min(len(p), len(g))
+        outside = np.ones(t, bool)
+        for a, b in segs:
+            outside[a:min(b, t)] = False
+        is_open = outside & (np.asarray(g[:t]) >= threshold_mm)
+        open_total += int(is_open.sum())
+        open_closed += int((is_open & (np.asarray(p[:t]) < threshold_mm)).sum())
         for a, b in segs:
             b = min(b, t)
             if b <= a:
@@ -129,8 +139,9 @@ def closure_metrics(pred_gaps: list[np.ndarray], gt_gaps: list[np.ndarray], segm
     mp_a, mg_a = np.array(mp), np.array(mg)
     closed = mg_a < threshold_mm
     recall = float((mp_a[closed] < threshold_mm).mean()) if closed.any() else float("nan")
+    false_rate = open_closed / open_total if open_total else float("nan")
     return ClosureResult(len(mp), float(np.abs(mp_a - mg_a).mean()), int(closed.sum()), recall,
-                         float(mp_a.mean()), float(mg_a.mean()))
+                         float(mp_a.mean()), float(mg_a.mean()), float(false_rate))
 
 
 # Style identification ---------------------------------------------------------------------------

@@ -23,7 +23,7 @@ def _budget_sentence(variants: dict) -> str:
             "training on this machine), a small fraction of the paper's 50 epochs over a VOCASET-sized corpus")
 
 
-def _why(holds: bool | None, variants: dict, where: str) -> list[str]:
+def _why(holds: bool | None, variants: dict, where: str, real: bool = False) -> list[str]:
     if holds is not False:
         return []
     lines = [f"**Why it does not reproduce on {where} (our reading, not a measurement):** {_budget_sentence(variants)}. "
@@ -57,15 +57,17 @@ def synthetic_section(syn: dict) -> list[str]:
            "speaker's own motion (1.0 = no style mixing). `baseline` uses p's own model.",
            "- **Style id**: held-out clip's E_S code nearest (L2) to its own subject's code.",
            "- **Closure**: the generator's exact /p b m/ timings; minimum inner-lip gap error and recall of "
-           "closures (threshold: midpoint of the ground truth's closed and running-speech gap levels).", ""]
+           "closures (threshold: midpoint of the ground truth's closed and running-speech gap levels); *false closures*: "
+           "share of open ground-truth frames outside /p b m/ that the prediction closes (a mouth that never "
+           "opens scores recall 1 and false closures 1).", ""]
     rows = []
     for name, d in var.items():
         rows.append([f"`{name}`", d["avd_l_mm"], d["avd_f_mm"], _get(d, "swap", "avd_l"), _get(d, "swap", "avd_f"),
                      _get(d, "mixing", "target", "avd_l"), _get(d, "mixing", "nearer_target_fraction"),
                      d.get("style_id_accuracy"), _get(d, "closure", "gap_error_mm"), _get(d, "closure", "recall"),
-                     _get(d, "train", "steps"), _get(d, "train", "seconds")])
+                     _get(d, "closure", "false_closure_rate"), _get(d, "train", "steps"), _get(d, "train", "seconds")])
     out.append(table(["variant", "AVD-L mm", "AVD-F mm", "swap L mm", "swap F mm", "mix L mm", "nearer p",
-                      "style id", "closure gap err mm", "closure recall", "steps", "train s"], rows))
+                      "style id", "closure gap err mm", "closure recall", "false closures", "steps", "train s"], rows))
     holds, sentence = ordering_check({k: v["avd_l_mm"] for k, v in var.items()})
     out += ["", f"Paper ordering (full < style-embedding < baseline < naive-style-encoder on AVD-L): {sentence}."]
     out += [""] + _why(holds, var, "the synthetic corpus")
@@ -83,7 +85,10 @@ def real_section(real: dict) -> list[str]:
            "*Closure threshold*: the midpoint between the tracked data's closed level (median over bilabial "
            "segments of the ground truth's minimum gap) and its running-speech level (median gap over all "
            "validation frames), i.e. a segment counts as closed when its gap is nearer the level the tracker "
-           "reports for closed lips than the typical open one. The levels are listed per person.", ""]
+           "reports for closed lips than the typical open one. The levels are listed per person. The transcript is "
+           "pocketsphinx's own recognition of the clip when none came with it (word errors move or drop "
+           "segments). *False closures*: the share of open ground-truth frames outside /p b m/ that the "
+           "prediction closes, so that a mouth that never opens cannot score a perfect recall unnoticed.", ""]
     for p in real["persons"]:
         thr = p["closure_threshold"]
         out += [f"### {p['name']}", "",
@@ -92,12 +97,13 @@ def real_section(real: dict) -> list[str]:
                 f"closure threshold {fmt(thr['threshold_mm'], 2)} mm (closed level {fmt(thr['closed_mm'], 2)} mm, "
                 f"running speech {fmt(thr['open_mm'], 2)} mm). Run took {fmt(p['seconds'], 0)} s.", ""]
         rows = [[f"`{n}`", d["avd_l_mm"], d["avd_f_mm"], _get(d, "closure", "gap_error_mm"),
-                 _get(d, "closure", "recall"), _get(d, "closure", "gt_closures"), _get(d, "train", "steps"),
+                 _get(d, "closure", "recall"), _get(d, "closure", "false_closure_rate"),
+                 _get(d, "closure", "gt_closures"), _get(d, "train", "steps"),
                  _get(d, "train", "seconds")] for n, d in p["variants"].items()]
         out.append(table(["variant", "AVD-L mm", "AVD-F mm", "closure gap err mm", "closure recall",
-                          "GT closures", "steps", "train s"], rows))
+                          "false closures", "GT closures", "steps", "train s"], rows))
         holds, sentence = ordering_check({k: v["avd_l_mm"] for k, v in p["variants"].items()})
-        out += ["", f"Paper ordering: {sentence}.", ""] + _why(holds, p["variants"], p["name"])
+        out += ["", f"Paper ordering: {sentence}.", ""] + _why(holds, p["variants"], p["name"], real=True)
         for note in p.get("notes", []):
             out.append(f"- note: {note}")
         files = p.get("files", {})
@@ -117,6 +123,10 @@ def quality_markdown(results: dict) -> str:
              "Every figure below was measured by that run (see `results.json` beside this file)."]
     for note in results.get("notes", []):
         lines.append(f"- note: {note}")
+    if any(n in ("size: quick", "size: tiny") for n in results.get("notes", [])):
+        lines += ["", "**This is a reduced-size run** (`--quick`: the CI size, a tiny network and a few dozen "
+                  "training steps at most). Its figures are measured, but the models are barely trained, so they "
+                  "test the pipeline, not the method; the default size trains the `base` network."]
     lines.append("")
     if "synthetic" in results:
         lines += synthetic_section(results["synthetic"])

@@ -43,6 +43,9 @@ def test_closure_threshold_and_recall():
     assert res.segments == 3 and res.gt_closures == 2
     assert res.recall == pytest.approx(0.5)
     assert res.gap_error_mm == pytest.approx((0.9 + 3.7 + 0.0) / 3)
+    assert res.false_closure_rate == 0.0  # every open frame outside the segments stays open
+    shut = M.closure_metrics([np.zeros(10, np.float32)], gt, spans, thr.threshold_mm)
+    assert shut.recall == 1.0 and shut.false_closure_rate == 1.0  # a mouth that never opens
 
 
 def test_nearest_style_accuracy():
