@@ -96,6 +96,8 @@ class FaceRig:
         inner_half = np.abs(self.pair_x - cx).max()
         softness = 0.05 + 6.0 * np.clip((np.abs(x - cx) - inner_half) / 12.0, 0.0, 1.0)
         lower = expit((y_mid - y) / softness)
+        lower[pairs[:, 0]] = 0.0  # the paired inner-lip vertices belong exactly to one lip
+        lower[pairs[:, 1]] = 1.0
         self.lower = lower
         # Distance (x-y plane) to the outer lip contour, 0 inside it.
         outer = np.asarray(topology.regions["lips_outer"])
@@ -184,6 +186,9 @@ class FaceRig:
         delta = gaps - target                                                  # (T, K) >= 0 or < 0
         x = self.template[:, 0]
         per_vertex = np.stack([np.interp(x, self.pair_x, d) for d in delta])   # (T, N)
+        pairs = self.topology.lip_pairs[self.pair_order]
+        per_vertex[:, pairs[:, 0]] = delta                                      # exact on the pairs
+        per_vertex[:, pairs[:, 1]] = delta
         out = displacements.copy()
         out[..., 1] += -UPPER_SHARE * per_vertex * self.up_lip + (1.0 - UPPER_SHARE) * per_vertex * self.lo_lip
         return out

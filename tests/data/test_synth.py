@@ -23,12 +23,15 @@ def _bilabial_frames(phonemes) -> list[int]:
 
 def test_lips_close_on_bilabials_in_every_style() -> None:
     topo = get_topology()
+    rig = rig_for(topo.name)
     for k, style in enumerate(_styles()):
         r = render_sentence(TEXT, Subject(f"s{k}", style=style), seed=k)
         frames = _bilabial_frames(r.phonemes)
         assert len(frames) >= 6
         gap = topo.lip_gap(topo.template[None] + r.displacements)
         assert gap[frames].max() < 1.0, (style, gap[frames])
+        pairs = rig.pair_gaps(r.displacements.astype(np.float64))  # every inner-lip pair, corner to corner
+        assert pairs[frames].max() < 1.0 and pairs.min() > -0.05  # closed, and the lips never overlap
         assert gap.max() > 4.0  # the mouth does open between them
         assert np.isfinite(r.displacements).all()
         assert r.audio.size == 640 * r.displacements.shape[0]
