@@ -252,7 +252,8 @@ def bench_animate(server: Server, subject_id: str, work: Path, repeats: int) -> 
 def run(out_dir: Path, quick: bool) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results: dict = {"quick": quick, "cpus": os.cpu_count(), "machine_note": "2 cores shared with other engineers"}
+    results: dict = {"quick": quick, "cpus": os.cpu_count(), "machine_note": "2 cores shared with other engineers",
+                     "loadavg_start": [round(x, 2) for x in os.getloadavg()]}
     root = Path(tempfile.mkdtemp(prefix="psfa-bench-"))
     try:
         (root / "api").mkdir()
@@ -283,6 +284,7 @@ def run(out_dir: Path, quick: bool) -> dict:
             results["animate_10s"] = {"skipped": f"no shared data at {SHARED}"}
     finally:
         shutil.rmtree(root, ignore_errors=True)
+    results["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     (out_dir / "service.json").write_text(json.dumps(results, indent=2))
     return results
 
