@@ -89,6 +89,12 @@ def real_section(real: dict) -> list[str]:
            "pocketsphinx's own recognition of the clip when none came with it (word errors move or drop "
            "segments). *False closures*: the share of open ground-truth frames outside /p b m/ that the "
            "prediction closes, so that a mouth that never opens cannot score a perfect recall unnoticed.", ""]
+    b = real.get("config", {}).get("budget", {})
+    if b:
+        out += [f"Every variant: network preset `{b.get('preset')}` trained from scratch, at most "
+                f"{b.get('max_steps')} steps or {b.get('max_seconds'):g} s of training (seed {b.get('seed')}); the "
+                "paper trains 50 epochs. Figures from so short a training test the pipeline more than the method.",
+                ""]
     for p in real["persons"]:
         thr = p["closure_threshold"]
         out += [f"### {p['name']}", "",

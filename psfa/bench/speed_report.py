@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from psfa.bench.machine import markdown_header
 from psfa.bench.report import fmt, table
 
@@ -35,6 +37,21 @@ def headline_rows(results: dict) -> list[tuple[str, object, str]]:
     return rows
 
 
+#: Figure names of the per-topic suites that answer the issue's speed questions.
+HEADLINE = re.compile(r"(fps|rtf|windows_per_second|latency|personali[sz]e|wall_s|enroll)", re.I)
+
+
+def topic_headlines(results: dict, per_topic: int = 12) -> list[tuple[str, str, object]]:
+    """(topic, figure, value) rows: the throughput / latency figures of every suite that ran."""
+    rows = []
+    for topic, res in results.get("topics", {}).items():
+        if res.get("status") != "ok":
+            continue
+        hits = [(k, v) for k, v in _flatten(res["figures"]) if HEADLINE.search(k)]
+        rows += [(topic, k, v) for k, v in hits[:per_topic]]
+    return rows
+
+
 def speed_markdown(results: dict) -> str:
     m = results["machine"]
     lines = ["# Speed benchmark", "", markdown_header(m), "",
@@ -55,6 +72,11 @@ def speed_markdown(results: dict) -> str:
               "64 channels) whose cost is dominated by memory traffic and per-op overhead, not arithmetic.", ""]
     if "rtf" in results.get("files", {}):
         lines += [f"![real-time factors]({results['files']['rtf']})", ""]
+    heads = topic_headlines(results)
+    if heads:
+        lines += ["## Headline figures of the per-topic suites", "",
+                  "Throughput and latency figures picked from the suites below (names as each suite reports them).",
+                  "", table(["suite", "figure", "value"], [[a, f"`{b}`", c] for a, b, c in heads]), ""]
     lines += ["## Per-topic suites", ""]
     if not results.get("topics"):
         lines.append("None run at this size.")

@@ -102,6 +102,8 @@ def run_quality(args: argparse.Namespace) -> int:
                     notes.append("quick: the shared-data persons are skipped (run without --quick, or --person)")
     real = real_config(size, variants or REAL_VARIANTS) if persons else None
     override = {"preset": args.preset, "steps": args.steps, "seconds": args.max_seconds}
+    if any(v is not None for v in override.values()):
+        notes.append("budget override: " + ", ".join(f"{k}={v}" for k, v in override.items() if v is not None))
     synthetic = with_budget(synthetic, **override) if synthetic is not None else None
     real = with_budget(real, **override) if real is not None else None
     bar = _progress_bar()
