@@ -73,6 +73,16 @@ class AlignmentCache:
         self.corpora = corpora
         self.featurizer = featurizer
         self._memory: dict[tuple[tuple[int, str], tuple[int, str]], tuple[np.ndarray, np.ndarray]] = {}
+        self._features: dict[tuple[int, str], np.ndarray] = {}
+
+    def features(self, ref: ClipRef) -> np.ndarray:
+        """Log-mel frames of a clip (from the corpus cache, kept in memory)."""
+        key = (ref.corpus, ref.id)
+        if key not in self._features:
+            from psfa.audio.features import corpus_features
+
+            self._features[key] = corpus_features(self.corpora[ref.corpus], ref.id, self.featurizer)
+        return self._features[key]
 
     def _path(self, a: ClipRef, b: ClipRef):
         return self.corpora[a.corpus].root / "alignments" / self.featurizer.name / f"{a.id}__{b.corpus}_{b.id}.npz"
@@ -95,11 +105,7 @@ class AlignmentCache:
             except (OSError, ValueError, KeyError):
                 result = None
         if result is None:
-            from psfa.audio.features import corpus_features
-
-            fa = corpus_features(self.corpora[a.corpus], a.id, self.featurizer)
-            fb = corpus_features(self.corpora[b.corpus], b.id, self.featurizer)
-            result = video_time_map(fa, fb, a.frames, b.frames, self.featurizer.fps)
+            result = video_time_map(self.features(a), self.features(b), a.frames, b.frames, self.featurizer.fps)
             buf = io.BytesIO()
             np.savez(buf, a_to_b=result[0].astype(np.float32), b_to_a=result[1].astype(np.float32))
             try:

@@ -133,6 +133,9 @@ class PairSampler:
         return self._motion[k]
 
     def features(self, k: int) -> np.ndarray:
+        if k not in self._features and self.featurizer.name == "logmel" and \
+                self.featurizer.config() == self.alignments.featurizer.config():
+            self._features[k] = self.alignments.features(self.refs[k])  # the same frames: share them
         if k not in self._features:
             r = self.refs[k]
             self._features[k] = corpus_features(self.corpora[r.corpus], r.id, self.featurizer)
