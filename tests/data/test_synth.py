@@ -117,3 +117,13 @@ def test_anticipation_and_smoothness_change_timing() -> None:
     sharp, _ = articulation_tracks(segs, t, Style(smoothness=0.6))
     speed = lambda p: np.abs(np.diff(p, axis=0)).max()  # noqa: E731
     assert speed(smooth) < 0.8 * speed(sharp)
+
+
+def test_sentence_pool() -> None:
+    from psfa.data.clip import normalise_transcript
+    from psfa.data.sentences import SENTENCES
+
+    normalised = [normalise_transcript(s) for s in SENTENCES]
+    assert len(set(normalised)) == len(SENTENCES) >= 100  # distinct even after normalisation (pairing key)
+    words = [len(s.split()) for s in SENTENCES]
+    assert min(words) >= 4 and max(words) <= 14
