@@ -105,6 +105,9 @@ def save_checkpoint(path: Path | str, model: JointModel, train_config: TrainConf
                  "parameters": sum(p.numel() for p in model.parameters())}
     full_meta.update(meta or {})
     atomic_write_json(path / "meta.json", full_meta)
+    for file in path.iterdir():  # temp-file writes create 0600 files; checkpoints are meant to be shared
+        if file.is_file() and not file.name.startswith("."):
+            file.chmod(0o644)
     return path
 
 
