@@ -18,7 +18,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -98,8 +98,8 @@ class Corpus:
         """Store a clip (replacing one with the same id) and update the index."""
         return self.add_many([clip])[0]
 
-    def add_many(self, clips: list[Clip]) -> list[ClipInfo]:
-        """Store several clips, then rewrite the index once (much faster than ``add`` in a loop)."""
+    def add_many(self, clips: Iterable[Clip]) -> list[ClipInfo]:
+        """Store several clips (any iterable, e.g. a generator), then rewrite the index once."""
         import io
 
         infos = []

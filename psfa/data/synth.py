@@ -188,19 +188,21 @@ def synthesize_corpus(out_dir: Path | str, config: SynthConfig = SynthConfig(),
     utterances = synth_many([(SENTENCES[idx], subjects[si].voice) for si, idx in jobs], workers=config.workers)
     if progress:
         progress("speech", 1.0)
-    clips = []
-    for done, ((si, idx), utt) in enumerate(zip(jobs, utterances), start=1):
-        subject = subjects[si]
-        seed = clip_seed(config.seed, si, idx)
-        r = render_sentence(SENTENCES[idx], subject, seed=seed, rig=rig, utterance=utt)
-        clips.append(Clip(subject=subject.id, sentence=f"sent{idx:03d}", transcript=r.text, audio=r.audio,
-                          displacements=r.displacements, topology=config.topology, source="synthetic",
-                          identity=rig.template.astype(np.float32),
-                          meta={"phonemes": [list(p) for p in r.phonemes], "words": [list(w) for w in r.words],
-                                "seed": seed, "style": subject.style.to_dict(), "voice": subject.to_dict()["voice"]}))
-        if progress:
-            progress("motion", done / len(jobs))
-    corpus.add_many(clips)
+
+    def clips():
+        for done, ((si, idx), utt) in enumerate(zip(jobs, utterances), start=1):
+            subject = subjects[si]
+            seed = clip_seed(config.seed, si, idx)
+            r = render_sentence(SENTENCES[idx], subject, seed=seed, rig=rig, utterance=utt)
+            yield Clip(subject=subject.id, sentence=f"sent{idx:03d}", transcript=r.text, audio=r.audio,
+                       displacements=r.displacements, topology=config.topology, source="synthetic",
+                       identity=rig.template.astype(np.float32),
+                       meta={"phonemes": [list(p) for p in r.phonemes], "words": [list(w) for w in r.words],
+                             "seed": seed, "style": subject.style.to_dict(), "voice": subject.to_dict()["voice"]})
+            if progress:
+                progress("motion", done / len(jobs))
+
+    corpus.add_many(clips())  # written one by one as they are made; the index once at the end
     atomic_write_json(out_dir / "meta.json", {**meta, "seconds": round(time.perf_counter() - t0, 2)})
     log.info("synthesised %d clips (%.1f min) in %.1f s", len(corpus), corpus.minutes, time.perf_counter() - t0)
     return corpus
