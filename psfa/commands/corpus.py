@@ -1,4 +1,5 @@
-"""``psfa corpus synth|info``: make the synthetic multi-subject corpus, describe a corpus folder."""
+"""``psfa corpus synth|add|vocaset|info``: make the synthetic corpus, track videos into a corpus,
+convert VOCASET, describe a corpus folder."""
 
 from __future__ import annotations
 
@@ -25,6 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--same-name-same-sentence", action="store_true",
                    help="treat equal sequence names as the same sentence (pairing without transcripts)")
     v.set_defaults(func=run_vocaset)
+    a = csub.add_parser("add", help="track talking videos into an auxiliary corpus (with ASR transcripts)")
+    a.add_argument("dir", type=Path, help="corpus folder (created if missing)")
+    a.add_argument("videos", type=Path, nargs="+")
+    a.add_argument("--subject", help="one subject id for all videos (default: each video's file stem)")
+    a.add_argument("--max-clip-seconds", type=float, default=10.0)
+    a.set_defaults(func=run_add)
     i = csub.add_parser("info", help="subjects, clips, minutes, shared sentences and pairs of a corpus")
     i.add_argument("dir", type=Path)
     i.set_defaults(func=run_info)
@@ -57,6 +64,34 @@ def run_synth(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     sys.stdout.write(f"wrote {len(corpus)} clips ({corpus.minutes:.1f} min) to {corpus.root}\n")
+    return 0
+
+
+def run_add(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from psfa.data.corpus import CorpusError
+    from psfa.tracking.corpus import add_videos
+
+    missing = [str(v) for v in args.videos if not v.is_file()]
+    if missing:
+        raise UserError(f"no such file: {', '.join(missing)}")
+    bar = tqdm(total=100, unit="%", desc="track", disable=not sys.stderr.isatty())
+
+    def progress(stage: str, fraction: float) -> None:
+        bar.set_description(stage)
+        bar.n = int(fraction * 100)
+        bar.refresh()
+
+    try:
+        infos = add_videos(args.dir, args.videos, progress=progress, subject=args.subject,
+                           max_clip_seconds=args.max_clip_seconds)
+    except CorpusError as exc:
+        raise UserError(str(exc)) from exc
+    finally:
+        bar.close()
+    seconds = sum(i.seconds for i in infos)
+    sys.stdout.write(f"added {len(infos)} clips ({seconds:.1f} s) to {args.dir}\n")
     return 0
 
 

@@ -44,3 +44,14 @@ def test_track_command(shared_data: Path, tmp_path: Path, capsys: pytest.Capture
     # the enrollment default refuses a 5 s clip with a one-line error and exit code 2
     assert main(["track", str(shared_data / "videos" / "v_may_01.mp4"), "-o", str(tmp_path / "x")]) == 2
     assert "at least 20 s" in capsys.readouterr().err
+
+
+def test_corpus_add_command(shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    aux = tmp_path / "aux"
+    assert main(["corpus", "add", str(aux), str(shared_data / "videos" / "v_may_01.mp4"), "--subject", "may"]) == 0
+    assert "added" in capsys.readouterr().out
+    corpus = Corpus(aux)
+    assert corpus.subjects == ["may"] and len(corpus) >= 1
+    assert main(["corpus", "add", str(aux), str(tmp_path / "missing.mp4")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert len(Corpus(aux)) == len(corpus)  # nothing stored was lost
