@@ -83,6 +83,8 @@ class SpeedConfig:
     presets: tuple[str, ...] = ("fast", "paper")
     topics: tuple[str, ...] = ("corpus_audio", "tracking", "method", "outputs", "service")
     """Per-topic benchmarks (``psfa/bench/<topic>.py``) to run and merge."""
+    deadline_s: float | None = None
+    """Start no further per-topic suite once the run has taken this long (CI's time limit)."""
     size: str = "default"
 
     def to_dict(self) -> dict:
@@ -125,7 +127,7 @@ def real_config(size: str = "default", variants: tuple[str, ...] | None = None) 
 def speed_config(size: str = "default") -> SpeedConfig:
     _check_size(size)
     if size == "quick":
-        return SpeedConfig(audio_seconds=10.0, repeats=2, size=size)
+        return SpeedConfig(audio_seconds=10.0, repeats=2, deadline_s=200.0, size=size)
     if size == "tiny":
         return SpeedConfig(audio_seconds=1.0, repeats=1, presets=("tiny",), topics=(), size=size)
     return SpeedConfig()

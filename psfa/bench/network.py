@@ -96,6 +96,12 @@ def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak
     t_feat = _median_seconds(lambda: audio_to_windows(audio, feat), repeats)
     t_net = _median_seconds(lambda: generate(model, windows, style, feat.silence), repeats)
     fpf = flops_per_frame(model, windows, style, feat.silence)
+    threads = torch.get_num_threads()
+    try:  # one thread: what one request gets when the worker serves several at once (and robust to load)
+        torch.set_num_threads(1)
+        t_net1 = _median_seconds(lambda: generate(model, windows, style, feat.silence), repeats)
+    finally:
+        torch.set_num_threads(threads)
 
     def chunked():
         stream = StreamingDecoder(model, style, feat.silence)
@@ -116,6 +122,7 @@ def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak
         "flops_per_frame": fpf, "achieved_flops": achieved, "peak_matmul_flops": peak_flops,
         "achieved_to_peak": achieved / peak_flops if peak_flops else float("nan"),
         "network_rtf": seconds / t_net,
+        "network_rtf_1thread": seconds / t_net1,
         "end_to_end_rtf": seconds / (t_net + t_feat),
         "features_rtf": seconds / t_feat,
         "chunked_rtf": seconds / t_chunk, "chunk_frames": chunk,

@@ -65,6 +65,12 @@ def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None)
     results["topics"] = {}
     for k, topic in enumerate(cfg.topics):
         report(f"suite {topic}", (len(cfg.presets) + k) / max(1, steps))
+        elapsed = time.perf_counter() - t0
+        if cfg.deadline_s is not None and elapsed > cfg.deadline_s:
+            results["topics"][topic] = {"status": "skipped",
+                                        "error": f"the run had taken {elapsed:.0f} s, over this size's "
+                                                 f"{cfg.deadline_s:.0f} s budget; run without --quick"}
+            continue
         results["topics"][topic] = run_topic(topic, out_dir / topic, cfg.size != "default")
     results["machine_after"] = {"load_average_1m": describe()["load_average_1m"]}
     rows = headline_rows(results)

@@ -26,6 +26,7 @@ def headline_rows(results: dict) -> list[tuple[str, object, str]]:
     for preset, n in results.get("network", {}).items():
         rows += [
             (f"network alone, `{preset}`", n["network_rtf"], "x real time"),
+            (f"network alone, 1 thread, `{preset}`", n.get("network_rtf_1thread"), "x real time"),
             (f"end to end incl. log-mel features, `{preset}`", n["end_to_end_rtf"], "x real time"),
             (f"causal chunks of {n['chunk_frames']} frames, `{preset}`", n["chunked_rtf"], "x real time"),
             (f"naive per-window recompute, `{preset}`", n["naive_rtf"], "x real time"),
