@@ -95,7 +95,8 @@ def style_pca(codes: np.ndarray, labels: list[str], path: Path, title: str,
             ax.scatter(xy[:, 0], xy[:, 1], color=cmap(k % cmap.N), s=22, label=s)
         if s in refs:
             xy = proj(np.asarray(refs[s])[None])
-            ax.scatter(xy[:, 0], xy[:, 1], color=cmap(k % cmap.N), marker="*", s=140, edgecolor="black", lw=0.6)
+            ax.scatter(xy[:, 0], xy[:, 1], color=cmap(k % cmap.N), marker="*", s=140, edgecolor="black", lw=0.6,
+                       label=None if idx else f"{s} (subject code)")
     ax.set_title(title)
     ax.set_xlabel("PC 1")
     ax.set_ylabel("PC 2")
