@@ -42,7 +42,35 @@ def run_topic(topic: str, out_dir: Path, quick: bool) -> dict:
             "figures": figures if isinstance(figures, dict) else {"value": figures}}
 
 
-def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None) -> dict:
+#: Files of a per-topic suite's folder copied next to the report (the rest stays in the work folder).
+_KEEP_SUFFIXES = (".json", ".md", ".png")
+_KEEP_MAX_BYTES = 1 << 20
+
+
+def _keep_small_files(src: Path, dst: Path) -> list[str]:
+    import shutil
+
+    kept = []
+    for f in sorted(Path(src).glob("*")):
+        if f.is_file() and not f.name.startswith(".") and f.suffix in _KEEP_SUFFIXES \
+                and f.stat().st_size <= _KEEP_MAX_BYTES:
+            dst.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(f, dst / f.name)
+            kept.append(f"{dst.name}/{f.name}")
+    return kept
+
+
+def default_work_dir() -> Path:
+    import os
+
+    from psfa.settings import get_settings
+
+    env = os.environ.get("PSFA_BENCH_WORK")
+    return Path(env) / "speed" if env else get_settings().data_dir / "bench" / "speed"
+
+
+def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None,
+              work_dir: Path | None = None) -> dict:
     from psfa.bench import plots
     from psfa.bench.machine import describe, peak_matmul_flops
     from psfa.bench.network import measure_network
@@ -71,7 +99,9 @@ def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None)
                                         "error": f"the run had taken {elapsed:.0f} s, over this size's "
                                                  f"{cfg.deadline_s:.0f} s budget; run without --quick"}
             continue
-        results["topics"][topic] = run_topic(topic, out_dir / topic, cfg.size != "default")
+        scratch = Path(work_dir or default_work_dir()) / topic
+        results["topics"][topic] = run_topic(topic, scratch, cfg.size != "default")
+        results["topics"][topic]["files"] = _keep_small_files(scratch, out_dir / topic)
     results["machine_after"] = {"load_average_1m": describe()["load_average_1m"]}
     rows = headline_rows(results)
     files = {}

@@ -87,7 +87,8 @@ def speed_markdown(results: dict) -> str:
             lines += [f"Not measured: {res['status']} ({res.get('error', '')}).", ""]
             continue
         flat = _flatten(res["figures"])
-        lines.append(f"Took {fmt(res['seconds'], 0)} s.")
+        own = [f for f in res.get("files", []) if f.endswith(".md")]
+        lines.append(f"Took {fmt(res['seconds'], 0)} s." + (f" The suite's own report: `{own[0]}`." if own else ""))
         lines.append("")
         lines.append(table(["figure", "value"], [[k, v] for k, v in flat]) if flat else "(no numeric figures)")
         lines.append("")
