@@ -78,7 +78,20 @@ def inference_rtf(topology, seconds: float, repeats: int) -> dict:
             stream.append(time.perf_counter() - t)
         out[name] = {"audio_seconds": seconds, "median_s": round(med, 4), "rtf": round(seconds / med, 1),
                      "streaming_chunk20_rtf": round(seconds / statistics.median(stream), 1)}
+    out["sgemm_gflops_now"] = round(sgemm_rate(), 2)
     return out
+
+
+def sgemm_rate(n: int = 1024, repeats: int = 5) -> float:
+    """GFLOP/s of a float32 n x n matmul with the current torch threads (what the machine gives now)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t)
+    return 2 * n ** 3 / statistics.median(times) / 1e9
 
 
 def train_throughput(corpus_dir: Path, steps: int) -> dict:
@@ -344,8 +357,13 @@ def write_report(results: dict, path: Path) -> None:
         lines += ["## Network inference on CPU (audio windows -> displacements, 25 fps)", "",
                   "| preset | audio s | median s | real-time factor | streaming (chunks of 20) |", "|---|---|---|---|---|"]
         for k, r in results["inference"].items():
-            lines.append(f"| {k} | {r['audio_seconds']} | {r['median_s']} | {r['rtf']}x | {r['streaming_chunk20_rtf']}x |")
+            if isinstance(r, dict):
+                lines.append(f"| {k} | {r['audio_seconds']} | {r['median_s']} | {r['rtf']}x | {r['streaming_chunk20_rtf']}x |")
         lines.append("")
+        inf = results["inference"]
+        if "sgemm_gflops_now" in inf:
+            lines += [f"For scale: a 1024^3 float32 matmul ran at {inf['sgemm_gflops_now']} GFLOP/s with the same "
+                      "thread count at the same time.", ""]
     if "training" in results:
         lines += ["## Training throughput (joint two-pass step, real sampler batches)", "",
                   "| preset | windows/s (median) | windows/step | frames/window | steps timed |", "|---|---|---|---|---|"]

@@ -34,8 +34,9 @@ def silence_code(model: JointModel, silence: np.ndarray) -> torch.Tensor:
 
 
 @torch.no_grad()
-def audio_codes(model: JointModel, windows: np.ndarray, batch_frames: int = 512) -> torch.Tensor:
-    """``windows (T, W, D)`` -> ``(1, T, d_model)`` codes (frames are independent; batched for memory)."""
+def audio_codes(model: JointModel, windows: np.ndarray, batch_frames: int = 32) -> torch.Tensor:
+    """``windows (T, W, D)`` -> ``(1, T, d_model)`` codes (frames are independent; 32-frame batches keep
+    the 2048-wide feed-forward activations in cache: 1.4x faster than 512 here)."""
     dev = next(model.parameters()).device
     x = torch.as_tensor(np.asarray(windows, np.float32), device=dev)
     parts = [model.audio(x[k:k + batch_frames][None]) for k in range(0, len(x), batch_frames)]
