@@ -15,6 +15,10 @@ def _flatten(d, prefix: str = "") -> list[tuple[str, object]]:
             if k in ("machine", "traceback"):
                 continue
             out += _flatten(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(d, list) and d and all(isinstance(e, dict) for e in d):
+        for k, e in enumerate(d):
+            label = e.get("video") or e.get("name") or e.get("preset") or k
+            out += _flatten(e, f"{prefix}[{label}]")
     elif isinstance(d, (int, float)) and not isinstance(d, bool):
         out.append((prefix, d))
     return out
