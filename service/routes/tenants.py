@@ -95,12 +95,20 @@ def list_tenants(principal: Principal = Depends(require_admin), registry=Depends
 
 @router.post("/tenants/{tenant_id}/keys", operation_id="createApiKey", status_code=201, response_model=KeyCreated)
 def create_key_route(tenant_id: str, body: KeyIn, principal: Principal = Depends(require_admin),
-                     registry=Depends(get_registry)) -> KeyCreated:
-    """Create another API key for a tenant (admin)."""
+                     registry=Depends(get_registry),
+                     idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None) -> KeyCreated:
+    """Create another API key for a tenant (admin). A replayed Idempotency-Key answers 409: the secret
+    is shown only once and never stored."""
+    key = idempotency.check_key(idempotency_key)
+    fp = idempotency.fingerprint("createApiKey", [tenant_id, body.model_dump()])
+    if idempotency.lookup(registry, principal.tenant_id, key, "createApiKey", fp):
+        raise Problem("conflict", "this key was already created with this Idempotency-Key")
     with registry.session() as s:
         if s.get(Tenant, tenant_id[:40]) is None:
             raise Problem("not-found", f"no tenant {tenant_id!r}")
     secret, row = create_key(registry, tenant_id, body.name, is_admin=body.admin)
+    with registry.session() as s:
+        idempotency.record(s, principal.tenant_id, key, "createApiKey", fp, "api_key", row.id, 201)
     return _key_out(row, KeyCreated, secret=secret)
 
 

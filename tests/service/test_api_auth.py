@@ -50,3 +50,16 @@ def test_admin_scope(api) -> None:
     assert api.client.get("/v1/subjects", headers=api.h(new_key)).json()["items"] == []
     names = [t["name"] for t in api.client.get("/v1/tenants", headers=api.h(api.admin)).json()]
     assert "New" in names
+
+
+def test_key_creation_and_idempotency(api) -> None:
+    h = api.h(api.admin, **{"Idempotency-Key": "mk1"})
+    r = api.client.post("/v1/tenants/ten_b/keys", json={"name": "second"}, headers=h)
+    assert r.status_code == 201 and r.json()["tenant_id"] == "ten_b"
+    assert api.client.get("/v1/jobs", headers=api.h(r.json()["secret"])).status_code == 200
+    again = api.client.post("/v1/tenants/ten_b/keys", json={"name": "second"}, headers=h)
+    assert again.status_code == 409  # the secret is shown once: a replay cannot return it
+    other = api.client.post("/v1/tenants/ten_b/keys", json={"name": "third"}, headers=h)
+    assert other.status_code == 422 and other.json()["code"] == "idempotency-key-reused"
+    assert api.client.post("/v1/tenants/nope/keys", json={}, headers=api.h(api.admin)).status_code == 404
+    assert api.client.post("/v1/tenants/ten_b/keys", json={}, headers=api.h()).status_code == 403
