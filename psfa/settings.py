@@ -66,6 +66,8 @@ class Settings(BaseSettings):
     """A running job's lease; renewed while it progresses; an expired lease means its worker is gone."""
     worker_heartbeat_s: float = Field(default=5.0, gt=0)
     """How often a worker writes its heartbeat and looks for jobs of lost workers."""
+    queued_resend_s: float = Field(default=900.0, ge=0)
+    """A job queued this long without change is published again (its message may be lost); 0: never."""
     worker_concurrency: int = Field(default=1, ge=1)
     task_soft_time_limit_s: int = Field(default=3 * 3600, ge=1)
     task_time_limit_s: int = Field(default=3 * 3600 + 300, ge=1)

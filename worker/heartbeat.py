@@ -27,11 +27,16 @@ def beat(registry: Registry, hostname: str, queues: list[str]) -> None:
             row.last_seen, row.pid, row.queues = utcnow(), os.getpid(), queues
 
 
-def requeue_lost(registry: Registry, celery) -> list[str]:
-    """Send the jobs of dead workers back to their queue; returns their ids."""
+def requeue_lost(registry: Registry, celery, resend_queued_after_s: float | None = None) -> list[str]:
+    """Send the jobs of dead workers back to their queue, and publish again queued jobs whose message
+    may be lost; returns their ids."""
     out = []
     for job in jobstate.find_lost(registry):
         if jobstate.mark_requeued(registry, job):
+            enqueue(celery, job)
+            out.append(job.id)
+    if resend_queued_after_s:
+        for job in jobstate.resend_stale_queued(registry, resend_queued_after_s):
             enqueue(celery, job)
             out.append(job.id)
     return out
@@ -56,7 +61,7 @@ class HeartbeatStep(bootsteps.StartStopStep):
             while True:
                 try:
                     beat(self.registry, worker.hostname, queues)
-                    lost = requeue_lost(self.registry, worker.app)
+                    lost = requeue_lost(self.registry, worker.app, settings.queued_resend_s)
                     if lost:
                         log.warning("requeued jobs of lost workers: %s", ", ".join(lost))
                 except Exception:  # noqa: BLE001 - keep beating through database hiccups

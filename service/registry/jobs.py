@@ -165,3 +165,21 @@ def mark_requeued(registry: Registry, job: Job) -> bool:
                          message=f"worker {job.worker} was lost during attempt {job.attempts}; requeued"))
             return True
         return False
+
+
+def resend_stale_queued(registry: Registry, older_than_s: float, limit: int = 50) -> list[Job]:
+    """Queued jobs untouched for ``older_than_s`` (their message may be lost: the API died between
+    commit and publish, or a worker died between receiving and claiming). Each one is touched (so only
+    one janitor resends it per period) and returned for publishing again; a duplicate message is
+    harmless because claims refuse running and finished jobs."""
+    cutoff = utcnow() - dt.timedelta(seconds=older_than_s)
+    out = []
+    with registry.session() as s:
+        stale = list(s.scalars(select(Job).where(Job.status == JobStatus.queued.value, Job.updated_at < cutoff)
+                               .limit(limit)))
+        for job in stale:
+            res = s.execute(update(Job).where(Job.id == job.id, Job.status == JobStatus.queued.value,
+                                              Job.updated_at == job.updated_at).values(updated_at=utcnow()))
+            if res.rowcount == 1:
+                out.append(job)
+    return out

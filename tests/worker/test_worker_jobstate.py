@@ -67,6 +67,17 @@ def test_lost_worker_requeue_and_attempt_cap(ctx) -> None:
     assert job.status == "failed" and job.error["code"] == "worker-lost"
 
 
+def test_stale_queued_jobs_are_resent_once_per_period(ctx) -> None:
+    jid = _job(ctx)
+    assert jobstate.resend_stale_queued(ctx.registry, 60) == []
+    time.sleep(0.05)
+    assert [j.id for j in jobstate.resend_stale_queued(ctx.registry, 0.01)] == [jid]
+    assert jobstate.resend_stale_queued(ctx.registry, 0.5) == []  # touched: not again this period
+    jobstate.claim(ctx.registry, jid, "w1", 30)
+    time.sleep(0.05)
+    assert jobstate.resend_stale_queued(ctx.registry, 0.01) == []  # running jobs are not resent
+
+
 def test_progress_maps_into_stage_windows_and_cancel_stops(ctx) -> None:
     jid = _job(ctx)
     run = JobRun(ctx, jid, "w1", min_interval_s=0.0)
