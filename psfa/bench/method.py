@@ -376,10 +376,10 @@ def write_report(results: dict, path: Path) -> None:
                   f"Subject audio {r['subject_seconds']} s; wall time {r['wall_seconds']} s (target under 300 s) "
                   f"for {r['steps']} fine-tuning steps at {r['windows_per_second']} windows/s; stage start times "
                   f"(s): {r['stage_start_s']}; audio-driven AVD-L on its own clips {_fmt(r['avd_l_mm_train_clips'])} mm.", ""]
-    if "style_swap" in results:
-        s = results["style_swap"]
+    for key in sorted(k for k in results if k.startswith("style_swap")):
+        s = results[key]
         p = s["protocol"]
-        lines += ["## Style swap against exact ground truth (synthetic corpus, held-out sentences)", "",
+        lines += [f"## Style swap against exact ground truth (synthetic corpus, held-out sentences; `{key}`)", "",
                   f"{p['subjects']} subjects x {p['sentences_per_subject']} sentences; {p['held_out_clips']} held-out clips "
                   f"(2 per subject, never seen in training), {p['train_clips']} training clips; every variant trained "
                   f"from scratch for {p['steps']} steps of {p['batch_windows']} windows ({p['network']}, seed {p['seed']}). "
