@@ -178,7 +178,7 @@ def service_aux_corpora(cfg: RealQualityConfig, work_dir: Path) -> list[Corpus]:
 
 def evaluate_person(variant: TrainedVariant, subject: str, val_recs: list, topology) -> dict:
     """Audio-driven predictions on the validation recordings; AVD on tracked frames."""
-    from psfa.inference.generate import audio_to_windows, generate
+    from psfa.inference.generate import audio_to_windows
 
     feat = variant.featurizer()
     errs, preds = [], []
