@@ -345,8 +345,8 @@ def write_report(results: dict, path: Path) -> None:
     lines += [f"Measured {results.get('started', '?')} on {m.get('cpus')} CPU cores, torch {m.get('torch')}, "
               f"{m.get('torch_threads')} torch thread(s), CUDA {'yes' if m.get('cuda') else 'no'}; "
               f"load average at start {m.get('load_average_1_5_15')} and at the end "
-              f"{results.get('machine_after', {}).get('load_average_1_5_15')} (the machine was shared with "
-              "other engineers' jobs, so every speed figure is a pessimistic median).", ""]
+              f"{results.get('machine_after', {}).get('load_average_1_5_15')} (the machine is shared with "
+              "other engineers' jobs: speed figures are medians and depend on that load).", ""]
     if "parameters" in results:
         lines += ["## Parameters", "", "| preset | total | E_A | E_C | E_S | D |", "|---|---|---|---|---|---|"]
         for k, p in results["parameters"].items():
