@@ -81,7 +81,7 @@ class SpeedConfig:
     repeats: int = 3
     chunk: int = 20
     presets: tuple[str, ...] = ("fast", "paper")
-    topics: tuple[str, ...] = ("corpus_audio", "tracking", "method", "outputs", "service")
+    topics: tuple[str, ...] = ("corpus_audio", "outputs", "tracking", "service", "method")
     """Per-topic benchmarks (``psfa/bench/<topic>.py``) to run and merge."""
     deadline_s: float | None = None
     """Start no further per-topic suite once the run has taken this long (CI's time limit)."""
@@ -127,7 +127,7 @@ def real_config(size: str = "default", variants: tuple[str, ...] | None = None) 
 def speed_config(size: str = "default") -> SpeedConfig:
     _check_size(size)
     if size == "quick":
-        return SpeedConfig(audio_seconds=10.0, repeats=2, deadline_s=200.0, size=size)
+        return SpeedConfig(audio_seconds=10.0, repeats=2, deadline_s=150.0, size=size)
     if size == "tiny":
         return SpeedConfig(audio_seconds=1.0, repeats=1, presets=("tiny",), topics=(), size=size)
     return SpeedConfig()

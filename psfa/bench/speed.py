@@ -31,15 +31,34 @@ def run_topic(topic: str, out_dir: Path, quick: bool) -> dict:
         return {"status": "missing", "error": f"psfa.bench.{topic} is not available ({exc})"}
     if not hasattr(module, "run"):
         return {"status": "missing", "error": f"psfa.bench.{topic} has no run(out_dir, quick)"}
+    kwargs, note = _topic_kwargs(topic, module)
     t0 = time.perf_counter()
     try:
-        figures = module.run(out_dir, quick)
+        figures = module.run(out_dir, quick, **kwargs)
     except Exception as exc:  # a broken suite must not hide the others' figures
         log.warning("speed suite %s failed: %s", topic, exc)
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
                 "traceback": traceback.format_exc(limit=4), "seconds": round(time.perf_counter() - t0, 1)}
-    return {"status": "ok", "seconds": round(time.perf_counter() - t0, 1),
-            "figures": figures if isinstance(figures, dict) else {"value": figures}}
+    out = {"status": "ok", "seconds": round(time.perf_counter() - t0, 1),
+           "figures": figures if isinstance(figures, dict) else {"value": figures}}
+    if note:
+        out["note"] = note
+    return out
+
+
+def _topic_kwargs(topic: str, module) -> tuple[dict, str]:
+    """Arguments beyond (out_dir, quick): the method suite's fine-tuning part needs a base model."""
+    import inspect
+
+    if topic != "method" or "parts" not in inspect.signature(module.run).parameters:
+        return {}, ""
+    from psfa.inference.pipeline import default_base_model
+
+    if (default_base_model() / "meta.json").is_file():
+        return {}, ""
+    default = inspect.signature(module.run).parameters["parts"].default
+    parts = tuple(p for p in (default or ()) if p != "fast")
+    return {"parts": parts}, f"no base model at {default_base_model()}: its 'fast' (personalisation) part was skipped"
 
 
 #: Files of a per-topic suite's folder copied next to the report (the rest stays in the work folder).

@@ -57,6 +57,27 @@ def topic_headlines(results: dict, per_topic: int = 12) -> list[tuple[str, str, 
     return rows
 
 
+def personalise_estimate(results: dict) -> list[str]:
+    """Wall time of the paper's from-scratch schedule on a 60 s subject, from the measured training rate."""
+    train = (((results.get("topics", {}).get("method") or {}).get("figures") or {}).get("training") or {})
+    rows = []
+    windows_per_epoch = 60.0 * 25.0 / 5.0  # 20-frame windows at hop 5 over 60 s of motion
+    for preset, fig in train.items():
+        wps = fig.get("windows_per_second_median") if isinstance(fig, dict) else None
+        if wps:
+            rows.append([f"`{preset}`", wps, windows_per_epoch * 50 / wps / 60.0])
+    if not rows:
+        return []
+    return ["## Personalising a 60 s subject", "",
+            "From the training rate the `method` suite measured (windows/s of the two-pass joint step): the "
+            "paper's schedule, 50 epochs over the subject's own 60 s (about 300 windows per epoch), would take "
+            "the minutes below on this machine (an estimate from the measured rate, not a timed run; the paper "
+            "also trains on the other subjects' data, which multiplies it). The `fast` preset's timed "
+            "fine-tuning of the base model, when a base model exists, is in the `method` suite's "
+            "`fast_enroll` figures.", "",
+            table(["preset", "windows/s (measured)", "50 epochs on 60 s, minutes (estimate)"], rows), ""]
+
+
 def speed_markdown(results: dict) -> str:
     m = results["machine"]
     lines = ["# Speed benchmark", "", markdown_header(m), "",
@@ -77,6 +98,9 @@ def speed_markdown(results: dict) -> str:
               "64 channels) whose cost is dominated by memory traffic and per-op overhead, not arithmetic.", ""]
     if "rtf" in results.get("files", {}):
         lines += [f"![real-time factors]({results['files']['rtf']})", ""]
+    est = personalise_estimate(results)
+    if est:
+        lines += est
     heads = topic_headlines(results)
     if heads:
         lines += ["## Headline figures of the per-topic suites", "",
@@ -90,6 +114,8 @@ def speed_markdown(results: dict) -> str:
         if res["status"] != "ok":
             lines += [f"Not measured: {res['status']} ({res.get('error', '')}).", ""]
             continue
+        if res.get("note"):
+            lines += [f"Note: {res['note']}.", ""]
         flat = _flatten(res["figures"])
         own = [f for f in res.get("files", []) if f.endswith(".md")]
         lines.append(f"Took {fmt(res['seconds'], 0)} s." + (f" The suite's own report: `{own[0]}`." if own else ""))
