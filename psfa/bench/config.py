@@ -14,6 +14,8 @@ from psfa.errors import UserError
 #: Every variant the quality benchmark can train: the method and the paper's ablations.
 ALL_VARIANTS = ("full", "baseline", "naive-style-encoder", "style-embedding", "no-swap", "no-pq", "no-cycle",
                 "no-two-pass")
+#: Real clips only: what the enroll job itself does (fine-tune the shipped base model, preset ``fast``).
+SERVICE_VARIANT = "service"
 #: The four the paper compares on real subjects (its Table 6 ordering).
 REAL_VARIANTS = ("full", "style-embedding", "baseline", "naive-style-encoder")
 
@@ -106,7 +108,8 @@ def synthetic_config(size: str = "default", variants: tuple[str, ...] | None = N
         cfg = replace(cfg, subjects=2, sentences=3, heldout=1,
                       budget=TrainBudget(preset="tiny", max_steps=2, max_seconds=20.0, batch_pairs=2, lr=1e-3))
     if variants:
-        cfg = replace(cfg, variants=check_variants(variants))
+        chosen = tuple(v for v in check_variants(variants) if v != SERVICE_VARIANT)
+        cfg = replace(cfg, variants=chosen or cfg.variants)
     return cfg
 
 
@@ -127,7 +130,7 @@ def real_config(size: str = "default", variants: tuple[str, ...] | None = None) 
 def speed_config(size: str = "default") -> SpeedConfig:
     _check_size(size)
     if size == "quick":
-        return SpeedConfig(audio_seconds=10.0, repeats=2, deadline_s=150.0, size=size)
+        return SpeedConfig(audio_seconds=5.0, repeats=1, deadline_s=150.0, size=size)
     if size == "tiny":
         return SpeedConfig(audio_seconds=1.0, repeats=1, presets=("tiny",), topics=(), size=size)
     return SpeedConfig()
@@ -142,7 +145,7 @@ def with_budget(cfg, preset: str | None = None, steps: int | None = None, second
 
 def check_variants(names) -> tuple[str, ...]:
     out = tuple(n.strip() for n in names if n.strip())
-    bad = [n for n in out if n not in ALL_VARIANTS]
+    bad = [n for n in out if n not in ALL_VARIANTS + (SERVICE_VARIANT,)]
     if bad:
         raise UserError(f"unknown variant(s) {', '.join(bad)}; choose from {', '.join(ALL_VARIANTS)}")
     if not out:

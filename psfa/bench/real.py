@@ -132,6 +132,40 @@ def load_source(source: Source, cache: Path):
     return rec
 
 
+def concat_recordings(recs: list):
+    """One recording of several (audio, motion, words back to back; the first one's identity)."""
+    from psfa.tracking.recording import Recording
+
+    if len(recs) == 1:
+        return recs[0]
+    words, t0 = [], 0.0
+    for r in recs:
+        words += [(w, a + t0, b + t0) for w, a, b in r.words]
+        t0 += r.seconds
+    hop = int(recs[0].sample_rate / recs[0].fps)
+    audio = np.concatenate([np.pad(r.audio, (0, max(0, r.num_frames * hop - r.audio.size)))[: r.num_frames * hop]
+                            for r in recs])
+    return Recording(audio=audio, displacements=np.concatenate([r.displacements for r in recs]),
+                     identity=recs[0].identity, head_pose=np.concatenate([r.head_pose for r in recs]),
+                     confidence=np.concatenate([r.confidence for r in recs]),
+                     transcript=" ".join(w for w, _, _ in words), quality=recs[0].quality, topology=recs[0].topology,
+                     source=recs[0].source, words=words, fps=recs[0].fps, sample_rate=recs[0].sample_rate)
+
+
+def enroll_variant(person: Person, train_recs: list, aux: list[Corpus], work: Path) -> TrainedVariant:
+    """The ``service`` variant: exactly what the enroll job does (``fast``: fine-tune the shipped base model)."""
+    from psfa.inference.pipeline import enroll
+    from psfa.training.checkpoint import load_checkpoint
+
+    t0 = time.perf_counter()
+    res = enroll(concat_recordings(train_recs), work, preset="fast", aux_corpora=aux, subject_id=person.subject_id)
+    ck = load_checkpoint(res.checkpoint_dir)
+    info = {"models": 1, "steps": res.metrics.get("steps"), "seconds": res.metrics.get("train_seconds"),
+            "windows_per_second": res.metrics.get("windows_per_second"), "preset": "fast (base model fine-tuned)",
+            "enroll_seconds": round(time.perf_counter() - t0, 1)}
+    return TrainedVariant("service", {"*": ck}, {person.subject_id: np.asarray(res.style_code, np.float32)}, info)
+
+
 def person_corpus(person: Person, recordings: list, root: Path) -> Corpus:
     """The person's training clips as a corpus (rebuilt every run)."""
     import shutil
@@ -225,9 +259,12 @@ def run_person(person: Person, cfg: RealQualityConfig, work_dir: Path, out_dir: 
     trained: dict[str, TrainedVariant] = {}
     for k, name in enumerate(cfg.variants):
         report(f"{person.name}: train {name}", k / len(cfg.variants))
-        corpora = [corpus] if name == "baseline" else [corpus] + aux
-        v = train_variant(name, cfg.budget, corpora, [person.subject_id], work / "models" / name,
-                          identity=train_recs[0].identity)
+        if name == "service":
+            v = enroll_variant(person, train_recs, aux, work / "service")
+        else:
+            corpora = [corpus] if name == "baseline" else [corpus] + aux
+            v = train_variant(name, cfg.budget, corpora, [person.subject_id], work / "models" / name,
+                              identity=train_recs[0].identity)
         trained[name] = v
         ev = evaluate_person(v, person.subject_id, val_recs, topology)
         preds = ev.pop("predictions")

@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--val", nargs="+", default=[], metavar="VIDEO[@A-B]", help="validation videos of --person")
     q.add_argument("--variants", default=None,
                    help="comma-separated: full,baseline,naive-style-encoder,style-embedding,no-swap,no-pq,"
-                        "no-cycle,no-two-pass")
+                        "no-cycle,no-two-pass; on real clips also service (what enroll does: fine-tune the base model)")
     q.add_argument("--aux", nargs="+", type=Path, default=None, metavar="DIR",
                    help="auxiliary corpora (default: what the service uses, the synthetic corpus + PSFA_AUX_CORPORA)")
     q.add_argument("--data", type=Path, default=None,
