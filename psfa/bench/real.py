@@ -308,9 +308,10 @@ def run_person(person: Person, cfg: RealQualityConfig, work_dir: Path, out_dir: 
 def _style_plot(trained: dict[str, TrainedVariant], person: Person, corpus: Corpus, val_recs: list, path: Path):
     from psfa.bench import plots
 
-    v = trained.get("full")
-    if v is None or not v.has_encoder:
+    name = next((n for n in ("full", "service") if n in trained and trained[n].has_encoder), None)
+    if name is None:
         return None
+    v = trained[name]
     codes, labels = [], []
     for info in corpus.infos:
         codes.append(style_code_of(v, corpus.load(info.id).displacements))
@@ -318,20 +319,21 @@ def _style_plot(trained: dict[str, TrainedVariant], person: Person, corpus: Corp
     for rec in val_recs:
         codes.append(style_code_of(v, rec.displacements))
         labels.append(f"{person.subject_id} (val)")
-    return plots.style_pca(np.stack(codes), labels, path, f"style codes (full model, {person.name})",
+    return plots.style_pca(np.stack(codes), labels, path, f"style codes ({name} model, {person.name})",
                            references=v.styles)
 
 
 def _side_by_side(variants: dict, val_recs: list, topology, cfg: RealQualityConfig, path: Path) -> str | None:
-    if "full" not in variants or not val_recs or not variants["full"]["_preds"]:
+    name = next((n for n in ("full", "service") if n in variants and variants[n]["_preds"]), None)
+    if name is None or not val_recs:
         return None
     from psfa.export.animation import Animation
     from psfa.render import render_mp4
 
     rec = val_recs[0]
-    n = min(len(variants["full"]["_preds"][0]), int(cfg.render_seconds * 25))
+    n = min(len(variants[name]["_preds"][0]), int(cfg.render_seconds * 25))
     audio = rec.audio[: int(n * rec.sample_rate / rec.fps)]
-    anim = Animation(displacements=variants["full"]["_preds"][0][:n].astype(np.float32), identity=rec.identity,
+    anim = Animation(displacements=variants[name]["_preds"][0][:n].astype(np.float32), identity=rec.identity,
                      triangles=topology.triangles, fps=25.0, topology=topology.name, audio=audio,
                      sample_rate=rec.sample_rate)
     try:
