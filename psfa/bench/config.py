@@ -130,7 +130,7 @@ def real_config(size: str = "default", variants: tuple[str, ...] | None = None) 
 def speed_config(size: str = "default") -> SpeedConfig:
     _check_size(size)
     if size == "quick":
-        return SpeedConfig(audio_seconds=5.0, repeats=1, deadline_s=150.0, size=size)
+        return SpeedConfig(audio_seconds=5.0, repeats=3, deadline_s=150.0, size=size)
     if size == "tiny":
         return SpeedConfig(audio_seconds=1.0, repeats=1, presets=("tiny",), topics=(), size=size)
     return SpeedConfig()

@@ -1,13 +1,12 @@
 """Network speed: FLOPs per output frame, achieved / peak FLOP/s, real-time factors, chunked vs naive.
 
 Measured on a randomly initialised network of each preset (speed does not depend on the weights)
-on the default topology. Timings are medians over repeats.
+on the default topology. Timings are the best of several repeats (the machine may be shared).
 """
 
 from __future__ import annotations
 
 import logging
-import statistics
 import time
 
 import numpy as np
@@ -19,13 +18,15 @@ FPS = 25.0
 
 
 def _median_seconds(fn, repeats: int) -> float:
+    """Best of ``repeats`` timed calls after a warm-up: on a shared machine the fastest run is the one
+    least disturbed by other processes (a median would mix in their load)."""
     fn()  # warm up (allocations, oneDNN kernels)
     out = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
         fn()
         out.append(time.perf_counter() - t0)
-    return statistics.median(out)
+    return min(out)
 
 
 def build_network(preset: str, featurizer: str = "logmel"):

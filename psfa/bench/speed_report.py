@@ -87,8 +87,9 @@ def speed_markdown(results: dict) -> str:
              f"{fmt(results['peak_matmul_flops'] / 1e9, 1)} GFLOP/s. Every figure below was measured by this run "
              "(`results.json` beside this file).", "",
              "## Network (randomly initialised, default topology)", "",
-             f"Speech of {fmt(results['config']['audio_seconds'], 0)} s; medians of {results['config']['repeats']} "
-             "repeats. *Naive* recomputes, for every output frame, the audio encoder over its 9-frame receptive "
+             f"Speech of {fmt(results['config']['audio_seconds'], 0)} s; best of {results['config']['repeats']} "
+             "repeats (the least disturbed by other processes on a shared machine); `1 thread` runs the same "
+             "with `torch.set_num_threads(1)`, which is robust to an oversubscribed machine. *Naive* recomputes, for every output frame, the audio encoder over its 9-frame receptive "
              "field and the decoder over it (what a server without the causal cache would do per new frame); "
              "*causal chunks* keep the last 8 audio codes between chunks (identical output).", ""]
     rows = headline_rows(results)

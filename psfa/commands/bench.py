@@ -51,6 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)
     s.add_argument("--out", type=Path, default=None, help="output folder (default docs/benchmarks/speed)")
     s.add_argument("--topics", default=None, help="comma-separated per-topic suites to run (default all)")
+    s.add_argument("--deadline", type=float, default=None,
+                   help="start no further per-topic suite after this many seconds (0: none; --quick: 150)")
     s.set_defaults(func=run_speed)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -122,6 +124,8 @@ def run_speed(args: argparse.Namespace) -> int:
     cfg = speed_config(_size(args))
     if args.topics is not None:
         cfg = replace(cfg, topics=tuple(t for t in args.topics.split(",") if t))
+    if args.deadline is not None:
+        cfg = replace(cfg, deadline_s=args.deadline or None)
     out = args.out or DEFAULT_OUT / "speed"
     run(out, cfg, progress=_progress_bar())
     sys.stderr.write("\n")
