@@ -13,6 +13,7 @@ from sqlalchemy import or_, select
 from service.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
+from service.registry.queries import job_select
 from service.registry.models import (TERMINAL, Artifact, Job, JobLog, JobStatus, Recording, StyleVersion, Subject,
                                      SubjectStatus, Tenant)
 from service.schemas.jobs import JobEnvelope
@@ -44,17 +45,7 @@ def jobs(registry: Registry, tenant_id: str | None, status: str | None = None, k
          subject_id: str | None = None, limit: int = 100, before: str | None = None) -> list[JobEnvelope]:
     """Job envelopes newest first, filtered; ``before`` = only jobs older than that id (ids sort by time)."""
     with registry.session() as s:
-        q = select(Job).order_by(Job.id.desc()).limit(limit)
-        if before:
-            q = q.where(Job.id < before)
-        if tenant_id is not None:
-            q = q.where(Job.tenant_id == tenant_id)
-        if status:
-            q = q.where(Job.status == status)
-        if kind:
-            q = q.where(Job.kind == kind)
-        if subject_id:
-            q = q.where(Job.subject_id == subject_id)
+        q = job_select(tenant_id, status, kind, subject_id, before).limit(limit)
         return [JobEnvelope.of(j) for j in s.scalars(q)]
 
 

@@ -6,23 +6,34 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import Select, func, select
 
 from service.registry.db import Registry
 from service.registry.models import Job, JobStatus, Subject, WorkerHeartbeat, utcnow
 
 
+def job_select(tenant_id: str | None = None, status: str | None = None, kind: str | None = None,
+               subject_id: str | None = None, before: str | None = None) -> Select:
+    """Jobs newest first with optional filters; ``before`` keeps only older jobs (ids sort by time).
+    The one place the API's job list and the dashboard tables build their query."""
+    q = select(Job).order_by(Job.id.desc())
+    if tenant_id is not None:
+        q = q.where(Job.tenant_id == tenant_id)
+    if status:
+        q = q.where(Job.status == status)
+    if kind:
+        q = q.where(Job.kind == kind)
+    if subject_id:
+        q = q.where(Job.subject_id == subject_id)
+    if before:
+        q = q.where(Job.id < before)
+    return q
+
+
 def jobs_by_status(registry: Registry, status: str | None = None, tenant_id: str | None = None,
                    kind: str | None = None, limit: int = 50) -> list[Job]:
     with registry.session() as s:
-        q = select(Job).order_by(Job.id.desc()).limit(limit)
-        if status:
-            q = q.where(Job.status == status)
-        if tenant_id:
-            q = q.where(Job.tenant_id == tenant_id)
-        if kind:
-            q = q.where(Job.kind == kind)
-        return list(s.scalars(q))
+        return list(s.scalars(job_select(tenant_id or None, status, kind).limit(limit)))
 
 
 def status_counts(registry: Registry, tenant_id: str | None = None) -> dict[str, int]:

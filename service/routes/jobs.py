@@ -12,6 +12,7 @@ from service.deps import get_registry
 from service.problems import Problem
 from service.registry.jobs import request_cancel
 from service.registry.models import TERMINAL, Job, JobLog
+from service.registry.queries import job_select
 from service.routes.common import render_job, scoped_get
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope, JobList, JobLogs, JobStatusName, LogEntry
@@ -31,19 +32,8 @@ def list_jobs(
 ) -> JobList:
     """Jobs newest first. Admin keys see every tenant (or one with ``tenant_id``); other keys their own."""
     with registry.session() as s:
-        q = select(Job).order_by(Job.id.desc())
-        if not principal.is_admin:
-            q = q.where(Job.tenant_id == principal.tenant_id)
-        elif tenant_id:
-            q = q.where(Job.tenant_id == tenant_id)
-        if status:
-            q = q.where(Job.status == status)
-        if kind:
-            q = q.where(Job.kind == kind)
-        if subject_id:
-            q = q.where(Job.subject_id == subject_id)
-        if cursor:
-            q = q.where(Job.id < cursor)
+        scope = principal.tenant_id if not principal.is_admin else (tenant_id or None)
+        q = job_select(scope, status, kind, subject_id, before=cursor)
         rows = list(s.scalars(q.limit(limit + 1)))
         more = len(rows) > limit
         rows = rows[:limit]
