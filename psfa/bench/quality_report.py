@@ -118,7 +118,7 @@ def real_section(real: dict) -> list[str]:
                 out += ["", f"![{key}]({files[key]})"]
         if "video" in files:
             out += ["", f"Side-by-side video (prediction | ground truth | error): `{files['video']}` "
-                        "(written next to this report, not committed when large)."]
+                        "(written next to this report by the run; not committed, since it carries the audio of the real clip)."]
         out.append("")
     return out
 
