@@ -63,13 +63,23 @@ def test_audio(seconds: float, seed: int = 0) -> np.ndarray:
 
 
 def flops_per_frame(model, windows: np.ndarray, style, silence) -> float:
-    """FLOPs (multiply-add = 2) of whole-sequence generation, divided by the output frames."""
+    """FLOPs (multiply-add = 2) of whole-sequence generation, divided by the output frames.
+
+    PyTorch's fused transformer fast path (``_transformer_encoder_layer_fwd``, used at inference) is
+    invisible to the flop counter, which then misses the audio encoder almost entirely (about 16x too
+    few FLOPs for ``paper``); the count therefore runs with the fast path off (same arithmetic).
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
     from psfa.inference.generate import generate
 
-    with FlopCounterMode(display=False) as counter:
-        generate(model, windows, style, silence)
+    was_enabled = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        with FlopCounterMode(display=False) as counter:
+            generate(model, windows, style, silence)
+    finally:
+        torch.backends.mha.set_fastpath_enabled(was_enabled)
     return counter.get_total_flops() / len(windows)
 
 

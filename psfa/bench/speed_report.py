@@ -95,8 +95,9 @@ def speed_markdown(results: dict) -> str:
     rows = headline_rows(results)
     lines.append(table(["measurement", "value", "unit"], [[a, b, c] for a, b, c in rows]))
     lines += ["", "FLOPs are counted with `torch.utils.flop_counter` (a multiply-add = 2 FLOPs) over whole-sequence "
-              "generation. The achieved/peak ratio is low because the network is many small matmuls (16 tokens x "
-              "64 channels) whose cost is dominated by memory traffic and per-op overhead, not arithmetic.", ""]
+              "generation, with PyTorch's fused transformer fast path switched off while counting (the counter "
+              "cannot see inside it; the arithmetic is the same). What separates the achieved rate from the sgemm "
+              "peak is the shape of the work: many small matmuls (16 tokens x 64 channels) and per-op overhead.", ""]
     if "rtf" in results.get("files", {}):
         lines += [f"![real-time factors]({results['files']['rtf']})", ""]
     est = personalise_estimate(results)
