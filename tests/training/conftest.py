@@ -1,9 +1,9 @@
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import pytest
 import torch
+
+from psfa.data.sampler import PairBatch
 
 
 @pytest.fixture(scope="session")
@@ -14,25 +14,12 @@ def topology():
 
 
 
-@dataclass
-class FakePairBatch:
-    motion_i: torch.Tensor
-    motion_j: torch.Tensor
-    audio_i: torch.Tensor
-    audio_j: torch.Tensor
-    target_i: torch.Tensor
-    target_j: torch.Tensor
-    subject_i: torch.Tensor
-    subject_j: torch.Tensor
-    same_style: torch.Tensor
-
-
-def fake_batch(b: int = 2, length: int = 28, n: int = 468, d: int = 40, seed: int = 0) -> FakePairBatch:
+def fake_batch(b: int = 2, length: int = 28, n: int = 468, d: int = 40, seed: int = 0) -> PairBatch:
     g = torch.Generator().manual_seed(seed)
     r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
-    return FakePairBatch(r(b, length, n, 3), r(b, length, n, 3), r(b, length, 16, d), r(b, length, 16, d),
-                         r(b, length, n, 3), r(b, length, n, 3), torch.zeros(b, dtype=torch.long),
-                         torch.ones(b, dtype=torch.long), torch.tensor([True] + [False] * (b - 1)))
+    return PairBatch(r(b, length, n, 3), r(b, length, n, 3), r(b, length, 16, d), r(b, length, 16, d),
+                     r(b, length, n, 3), r(b, length, n, 3), torch.zeros(b, dtype=torch.long),
+                     torch.ones(b, dtype=torch.long), torch.tensor([True] + [False] * (b - 1)))
 
 
 @pytest.fixture()
