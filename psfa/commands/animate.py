@@ -45,11 +45,11 @@ def resolve_style(spec: str | None, checkpoint: Path) -> list[float] | None:
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    from tqdm import tqdm
 
     from psfa.audio.decode import load_audio
     from psfa.inference.pipeline import animate, default_base_model, read_style
     from psfa.inference.style import interpolate_styles
+    from psfa.progress import progress_bar
 
     model = args.model or default_base_model()
     style = resolve_style(args.style, model)
@@ -60,12 +60,8 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UserError(f"--mix {args.mix!r}: {exc}") from exc
     audio = load_audio(args.audio)
-    bar = tqdm(total=100, desc="animate", unit="%", file=sys.stderr, disable=not sys.stderr.isatty())
-    try:
-        anim = animate(audio, model, style, progress=lambda s, f: bar.update(max(0, int(100 * f) - bar.n)),
-                       chunk=args.chunk)
-    finally:
-        bar.close()
+    with progress_bar("animate") as progress:
+        anim = animate(audio, model, style, progress=progress, chunk=args.chunk)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     anim.save_npz(args.out)
     sys.stdout.write(json.dumps({"animation": str(args.out), "frames": int(anim.displacements.shape[0]),

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from psfa.errors import UserError
+from psfa.progress import progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,8 +40,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_synth(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from psfa.data.corpus import CorpusError
     from psfa.data.sentences import SENTENCES
     from psfa.data.synth import SynthConfig, synthesize_corpus
@@ -49,47 +48,29 @@ def run_synth(args: argparse.Namespace) -> int:
         raise UserError("--subjects must be at least 1")
     if not 1 <= args.sentences <= len(SENTENCES):
         raise UserError(f"--sentences must be between 1 and {len(SENTENCES)}")
-    bar = tqdm(total=100, unit="%", desc="speech", disable=not sys.stderr.isatty())
-
-    def progress(stage: str, fraction: float) -> None:
-        bar.set_description(stage)
-        bar.n = int(fraction * 100)
-        bar.refresh()
-
     try:
-        corpus = synthesize_corpus(args.out, SynthConfig(subjects=args.subjects, sentences=args.sentences,
-                                                         seed=args.seed), progress=progress)
+        with progress_bar("synth") as progress:
+            corpus = synthesize_corpus(args.out, SynthConfig(subjects=args.subjects, sentences=args.sentences,
+                                                             seed=args.seed), progress=progress)
     except CorpusError as exc:
         raise UserError(str(exc)) from exc
-    finally:
-        bar.close()
     sys.stdout.write(f"wrote {len(corpus)} clips ({corpus.minutes:.1f} min) to {corpus.root}\n")
     return 0
 
 
 def run_add(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from psfa.data.corpus import CorpusError
     from psfa.tracking.corpus import add_videos
 
     missing = [str(v) for v in args.videos if not v.is_file()]
     if missing:
         raise UserError(f"no such file: {', '.join(missing)}")
-    bar = tqdm(total=100, unit="%", desc="track", disable=not sys.stderr.isatty())
-
-    def progress(stage: str, fraction: float) -> None:
-        bar.set_description(stage)
-        bar.n = int(fraction * 100)
-        bar.refresh()
-
     try:
-        infos = add_videos(args.dir, args.videos, progress=progress, subject=args.subject,
-                           max_clip_seconds=args.max_clip_seconds)
+        with progress_bar("corpus add") as progress:
+            infos = add_videos(args.dir, args.videos, progress=progress, subject=args.subject,
+                               max_clip_seconds=args.max_clip_seconds)
     except CorpusError as exc:
         raise UserError(str(exc)) from exc
-    finally:
-        bar.close()
     seconds = sum(i.seconds for i in infos)
     sys.stdout.write(f"added {len(infos)} clips ({seconds:.1f} s) to {args.dir}\n")
     return 0

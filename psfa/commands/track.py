@@ -24,24 +24,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from tqdm import tqdm
-
+    from psfa.progress import progress_bar
     from psfa.tracking import TrackConfig, track
 
     cfg = TrackConfig(asr=args.asr)
     overrides = {"min_seconds": args.min_seconds, "max_seconds": args.max_seconds,
                  "smoothing": args.smoothing, "av_offset_s": args.av_offset}
     cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
-    bar = tqdm(total=100, desc="track", unit="%", file=sys.stderr, disable=not sys.stderr.isatty())
-
-    def progress(stage: str, fraction: float) -> None:
-        bar.set_description(f"track: {stage}")
-        bar.update(max(0, int(100 * fraction) - bar.n))
-
-    try:
+    with progress_bar("track") as progress:
         rec = track(args.video, out_dir=args.out, progress=progress, config=cfg)
-    finally:
-        bar.close()
     q = rec.quality
     if args.json:
         sys.stdout.write(json.dumps(q, indent=1) + "\n")

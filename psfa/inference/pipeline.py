@@ -207,20 +207,30 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
             transcript: str | None = None, chunk: int | None = None):
     """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
 
-    ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
+    Loads the checkpoint and calls :func:`animate_loaded`; a long-lived process (the worker) keeps the
+    loaded checkpoint and featurizer and calls :func:`animate_loaded` itself.
     """
     from psfa.audio.features import get_featurizer
+    from psfa.training.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(checkpoint_dir)
+    return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk)
+
+
+def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,
+                   transcript: str | None = None, chunk: int | None = None):
+    """:func:`animate` with a loaded checkpoint ``ck`` and its featurizer ``feat``.
+
+    ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
+    """
     from psfa.export.animation import Animation
     from psfa.inference.generate import audio_to_windows, generate
-    from psfa.training.checkpoint import load_checkpoint
 
     report = progress or (lambda stage, fraction: None)
     report("animate", 0.0)
     audio = np.asarray(audio, np.float32).reshape(-1)
     if audio.size < 16000 // 25:
         raise InputMediaError("the audio is shorter than one video frame (40 ms)", code="too-short")
-    ck = load_checkpoint(checkpoint_dir)
-    feat = get_featurizer(ck.featurizer)
     windows, _ = audio_to_windows(audio, feat, transcript)
     report("animate", 0.2)
     style = None
@@ -228,7 +238,7 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
         style = np.asarray(style_code, np.float32).reshape(-1)
         want = ck.model.config.decomposition.style_dim
         if style.size != want:
-            raise UserError(f"style code has {style.size} values; checkpoint {checkpoint_dir} needs {want}",
+            raise UserError(f"style code has {style.size} values; the checkpoint needs {want}",
                             code="style-mismatch")
     disp = generate(ck.model, windows, style, feat.silence, chunk=chunk,
                     progress=(lambda s, f: report("animate", 0.2 + 0.8 * f)) if chunk else None)
