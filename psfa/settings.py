@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -81,6 +82,8 @@ class Settings(BaseSettings):
     """The longest ``Prefer: wait=N`` honoured."""
     embedded_worker: bool = True
     """``python -m service`` also starts one worker subprocess (both queues)."""
+    inference_precision: Literal["auto", "fp32", "bf16"] = "auto"
+    """The audio encoder's arithmetic when animating (``auto``: bf16 on CPUs with AMX, else fp32)."""
 
     @model_validator(mode="after")
     def _check(self) -> "Settings":

@@ -27,4 +27,4 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
 
     ck = load(ctx, checkpoint_dir)
     feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
-    return animate_loaded(audio, ck, feat, style_code, progress)
+    return animate_loaded(audio, ck, feat, style_code, progress, precision=ctx.settings.inference_precision)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -91,21 +92,27 @@ def naive_frame(model, windows_t: np.ndarray, style) -> np.ndarray:
         return model.decomposition.decode(codes, s)[0, -1].numpy()
 
 
-def measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float) -> dict:
+def measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float,
+                    peak_flops_bf16: float | None = None) -> dict:
     with torch.no_grad():
-        return _measure_network(preset, seconds, repeats, chunk, peak_flops)
+        return _measure_network(preset, seconds, repeats, chunk, peak_flops, peak_flops_bf16)
 
 
-def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float) -> dict:
+def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float,
+                     peak_flops_bf16: float | None) -> dict:
     from psfa.inference.generate import StreamingDecoder, audio_to_windows, generate
+    from psfa.inference.precision import resolve_precision
 
     model, feat = build_network(preset)
     style = (np.zeros(model.config.decomposition.style_dim, np.float32)
              if model.decomposition.has_style else None)
     audio = test_audio(seconds)
     windows, frames = audio_to_windows(audio, feat)
+    default = resolve_precision("auto")
     t_feat = _median_seconds(lambda: audio_to_windows(audio, feat), repeats)
-    t_net = _median_seconds(lambda: generate(model, windows, style, feat.silence), repeats)
+    t_by = {p: _median_seconds(lambda p=p: generate(model, windows, style, feat.silence, precision=p), repeats)
+            for p in ("fp32", "bf16")}
+    t_net = t_by[default]
     fpf = flops_per_frame(model, windows, style, feat.silence)
     threads = torch.get_num_threads()
     try:  # one thread: what one request gets when the worker serves several at once (and robust to load)
@@ -127,12 +134,18 @@ def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak
     t_naive = _median_seconds(lambda: [naive_frame(model, padded[t:t + h + 1], style) for t in range(sample)],
                               max(1, repeats - 1)) * frames / sample
     achieved = fpf * frames / t_net
+    peak_default = peak_flops_bf16 if default == "bf16" and peak_flops_bf16 else peak_flops
     return {
         "preset": preset, "parameters": int(sum(p.numel() for p in model.parameters())),
         "audio_seconds": seconds, "frames": frames, "threads": torch.get_num_threads(),
+        "precision": default,
         "flops_per_frame": fpf, "achieved_flops": achieved, "peak_matmul_flops": peak_flops,
-        "achieved_to_peak": achieved / peak_flops if peak_flops else float("nan"),
+        "peak_matmul_flops_bf16": peak_flops_bf16,
+        "achieved_to_peak": achieved / peak_default if peak_default else float("nan"),
+        "achieved_to_fp32_peak": achieved / peak_flops if peak_flops else float("nan"),
         "network_rtf": seconds / t_net,
+        "network_rtf_fp32": seconds / t_by["fp32"],
+        "network_rtf_bf16": seconds / t_by["bf16"],
         "network_rtf_1thread": seconds / t_net1,
         "end_to_end_rtf": seconds / (t_net + t_feat),
         "features_rtf": seconds / t_feat,
@@ -140,4 +153,37 @@ def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak
         "naive_rtf": seconds / t_naive,
         "chunked_vs_naive_gain": t_naive / t_chunk,
         "chunk_latency_ms": 1000 * t_chunk / max(1, -(-frames // chunk)),
+        "batch_sweep_rtf": batch_sweep(model, windows, seconds, repeats),
     }
+
+
+def batch_sweep(model, windows: np.ndarray, seconds: float, repeats: int,
+                sizes: tuple[int, ...] = (32, 64, 128, 256, 512)) -> dict:
+    """Audio-encoder real-time factor per frames-per-call and precision (chooses ``BATCH_FRAMES``)."""
+    from psfa.inference.generate import audio_codes
+
+    return {p: {str(b): round(seconds / _median_seconds(lambda p=p, b=b: audio_codes(model, windows, p, b), repeats), 1)
+                for b in sizes} for p in ("fp32", "bf16")}
+
+
+def precision_error(checkpoint: Path | str, seconds: float = 20.0) -> dict:
+    """bf16 against fp32 inference of a trained checkpoint on speech-like audio: displacement differences
+    in mm (all vertices and lip vertices), next to the size of the motion itself."""
+    from psfa.audio.features import get_featurizer
+    from psfa.inference.generate import audio_to_windows, generate
+    from psfa.training.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(checkpoint)
+    feat = get_featurizer(ck.featurizer)
+    windows, _ = audio_to_windows(test_audio(seconds, seed=3), feat)
+    style = (np.zeros(ck.model.config.decomposition.style_dim, np.float32)
+             if ck.model.decomposition.has_style else None)
+    ref = generate(ck.model, windows, style, feat.silence, precision="fp32")
+    low = generate(ck.model, windows, style, feat.silence, precision="bf16")
+    diff = np.linalg.norm(low - ref, axis=-1)
+    lips = ck.topology.regions["lips"]
+    motion = np.linalg.norm(ref - ref.mean(0), axis=-1)
+    return {"checkpoint": str(checkpoint), "audio_seconds": seconds,
+            "mean_abs_diff_mm": float(diff.mean()), "max_abs_diff_mm": float(diff.max()),
+            "lip_mean_abs_diff_mm": float(diff[:, lips].mean()),
+            "motion_mean_mm": float(motion.mean()), "lip_motion_mean_mm": float(motion[:, lips].mean())}

@@ -23,14 +23,26 @@ log = logging.getLogger(__name__)
 Progress = Callable[[str, float], None]
 
 
+def topic_module_name(topic: str) -> str:
+    """The module of a speed suite: a ``psfa.bench`` entry point of that name (suites of other packages,
+    e.g. the service's API latency in ``service.bench``), else ``psfa.bench.<topic>``."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="psfa.bench"):
+        if ep.name == topic:
+            return ep.value
+    return f"psfa.bench.{topic}"
+
+
 def run_topic(topic: str, out_dir: Path, quick: bool) -> dict:
-    """Run ``psfa.bench.<topic>.run``; a missing or failing suite is recorded, not raised."""
+    """Run ``<suite module>.run(out_dir, quick)``; a missing or failing suite is recorded, not raised."""
+    name = topic_module_name(topic)
     try:
-        module = importlib.import_module(f"psfa.bench.{topic}")
+        module = importlib.import_module(name)
     except ImportError as exc:
-        return {"status": "missing", "error": f"psfa.bench.{topic} is not available ({exc})"}
+        return {"status": "missing", "error": f"{name} is not available ({exc})"}
     if not hasattr(module, "run"):
-        return {"status": "missing", "error": f"psfa.bench.{topic} has no run(out_dir, quick)"}
+        return {"status": "missing", "error": f"{name} has no run(out_dir, quick)"}
     kwargs, note = _topic_kwargs(topic, module)
     t0 = time.perf_counter()
     try:
@@ -92,7 +104,8 @@ def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None,
               work_dir: Path | None = None) -> dict:
     from psfa.bench import plots
     from psfa.bench.machine import describe, peak_matmul_flops
-    from psfa.bench.network import measure_network
+    from psfa.bench.network import measure_network, precision_error
+    from psfa.inference.pipeline import default_base_model
     from psfa.bench.speed_report import headline_rows, speed_markdown
 
     report = progress or (lambda stage, fraction: None)
@@ -103,12 +116,17 @@ def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None,
                      "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     report("peak matmul", 0.0)
     peak = peak_matmul_flops()
+    peak_bf16 = peak_matmul_flops(dtype="bfloat16")
     results["peak_matmul_flops"] = peak
+    results["peak_matmul_flops_bf16"] = peak_bf16
     results["network"] = {}
     steps = len(cfg.presets) + len(cfg.topics)
     for k, preset in enumerate(cfg.presets):
         report(f"network {preset}", k / max(1, steps))
-        results["network"][preset] = measure_network(preset, cfg.audio_seconds, cfg.repeats, cfg.chunk, peak)
+        results["network"][preset] = measure_network(preset, cfg.audio_seconds, cfg.repeats, cfg.chunk, peak,
+                                                     peak_bf16)
+    if (default_base_model() / "meta.json").is_file():
+        results["precision_error"] = precision_error(default_base_model())
     results["topics"] = {}
     for k, topic in enumerate(cfg.topics):
         report(f"suite {topic}", (len(cfg.presets) + k) / max(1, steps))

@@ -29,7 +29,10 @@ def headline_rows(results: dict) -> list[tuple[str, object, str]]:
     rows: list[tuple[str, object, str]] = []
     for preset, n in results.get("network", {}).items():
         rows += [
-            (f"network alone, `{preset}`", n["network_rtf"], "x real time"),
+            (f"network alone, `{preset}` ({n.get('precision', 'fp32')}, the default here)", n["network_rtf"],
+             "x real time"),
+            (f"network alone, fp32, `{preset}`", n.get("network_rtf_fp32"), "x real time"),
+            (f"network alone, bf16 audio encoder, `{preset}`", n.get("network_rtf_bf16"), "x real time"),
             (f"network alone, 1 thread, `{preset}`", n.get("network_rtf_1thread"), "x real time"),
             (f"end to end incl. log-mel features, `{preset}`", n["end_to_end_rtf"], "x real time"),
             (f"causal chunks of {n['chunk_frames']} frames, `{preset}`", n["chunked_rtf"], "x real time"),
@@ -37,7 +40,8 @@ def headline_rows(results: dict) -> list[tuple[str, object, str]]:
             (f"chunked / naive gain, `{preset}`", n["chunked_vs_naive_gain"], "x"),
             (f"FLOPs per output frame, `{preset}`", n["flops_per_frame"], "FLOP"),
             (f"achieved FLOP/s, `{preset}`", n["achieved_flops"], "FLOP/s"),
-            (f"achieved / peak matmul FLOP/s, `{preset}`", n["achieved_to_peak"], "ratio"),
+            (f"achieved / peak matmul FLOP/s of its precision, `{preset}`", n["achieved_to_peak"], "ratio"),
+            (f"achieved / fp32 peak matmul FLOP/s, `{preset}`", n.get("achieved_to_fp32_peak"), "ratio"),
         ]
     return rows
 
@@ -55,6 +59,27 @@ def topic_headlines(results: dict, per_topic: int = 12) -> list[tuple[str, str, 
         hits = [(k, v) for k, v in _flatten(res["figures"]) if HEADLINE.search(k)]
         rows += [(topic, k, v) for k, v in hits[:per_topic]]
     return rows
+
+
+def precision_lines(results: dict) -> list[str]:
+    """bf16 vs fp32: the batch sweep that picked ``BATCH_FRAMES`` and the output error on the base model."""
+    lines = []
+    for preset, n in results.get("network", {}).items():
+        sweep = n.get("batch_sweep_rtf")
+        if sweep:
+            sizes = list(next(iter(sweep.values())))
+            lines += [f"Audio encoder alone, `{preset}`, real-time factor by frames per call:", "",
+                      table(["precision", *sizes], [[p, *row.values()] for p, row in sweep.items()]), ""]
+    err = results.get("precision_error")
+    if err:
+        lines += ["bf16 against fp32 on the shipped base model "
+                  f"({fmt(err['audio_seconds'], 0)} s of speech-like audio): mean per-vertex difference "
+                  f"{fmt(err['mean_abs_diff_mm'], 5)} mm (lips {fmt(err['lip_mean_abs_diff_mm'], 5)} mm, max "
+                  f"{fmt(err['max_abs_diff_mm'], 5)} mm), against a mean motion of {fmt(err['motion_mean_mm'], 3)} mm "
+                  f"(lips {fmt(err['lip_motion_mean_mm'], 3)} mm). The audio encoder runs in bf16 only at inference "
+                  "(`PSFA_INFERENCE_PRECISION`, default `auto`: bf16 on CPUs with AMX); training and every "
+                  "quality figure's reference stay fp32.", ""]
+    return lines
 
 
 def personalise_estimate(results: dict) -> list[str]:
@@ -84,7 +109,8 @@ def speed_markdown(results: dict) -> str:
              f"Written by `psfa bench speed` (size `{results['config']['size']}`) on {results['started']} in "
              f"{fmt(results['seconds'], 0)} s; load average {fmt(results['machine_after']['load_average_1m'], 2)} at "
              "the end. Measured peak matmul rate (1024x1024 float32 sgemm, median): "
-             f"{fmt(results['peak_matmul_flops'] / 1e9, 1)} GFLOP/s. Every figure below was measured by this run "
+             f"{fmt(results['peak_matmul_flops'] / 1e9, 1)} GFLOP/s; bfloat16: "
+             f"{fmt((results.get('peak_matmul_flops_bf16') or float('nan')) / 1e9, 1)} GFLOP/s. Every figure below was measured by this run "
              "(`results.json` beside this file).", "",
              "## Network (randomly initialised, default topology)", "",
              f"Speech of {fmt(results['config']['audio_seconds'], 0)} s; best of {results['config']['repeats']} "
@@ -98,6 +124,7 @@ def speed_markdown(results: dict) -> str:
               "generation, with PyTorch's fused transformer fast path switched off while counting (the counter "
               "cannot see inside it; the arithmetic is the same). What separates the achieved rate from the sgemm "
               "peak is the shape of the work: many small matmuls (16 tokens x 64 channels) and per-op overhead.", ""]
+    lines += precision_lines(results)
     if "rtf" in results.get("files", {}):
         lines += [f"![real-time factors]({results['files']['rtf']})", ""]
     est = personalise_estimate(results)

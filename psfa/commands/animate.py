@@ -18,6 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="style JSON (`psfa style` / enroll), or subject:ID for a training subject of the model")
     p.add_argument("--mix", default=None, metavar="STYLE2:ALPHA", help="blend with a second style JSON")
     p.add_argument("--chunk", type=int, default=None, help="decode in causal chunks of this many frames")
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                   help="audio encoder arithmetic (auto: bf16 on CPUs with AMX, else fp32)")
     p.add_argument("-o", "--out", type=Path, required=True, help="animation .npz to write")
     p.set_defaults(func=run)
 
@@ -61,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--mix {args.mix!r}: {exc}") from exc
     audio = load_audio(args.audio)
     with progress_bar("animate") as progress:
-        anim = animate(audio, model, style, progress=progress, chunk=args.chunk)
+        anim = animate(audio, model, style, progress=progress, chunk=args.chunk, precision=args.precision)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     anim.save_npz(args.out)
     sys.stdout.write(json.dumps({"animation": str(args.out), "frames": int(anim.displacements.shape[0]),

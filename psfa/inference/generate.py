@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from psfa.inference.precision import BATCH_FRAMES, autocast, resolve_precision
 from psfa.models.joint import JointModel
 
 
@@ -25,22 +26,28 @@ def _style_tensor(model: JointModel, style) -> torch.Tensor | None:
 
 
 @torch.no_grad()
-def silence_code(model: JointModel, silence: np.ndarray) -> torch.Tensor:
-    """``(1, 1, d_model)`` audio code of an all-silence window."""
+def silence_code(model: JointModel, silence: np.ndarray, precision: str = "auto") -> torch.Tensor:
+    """``(1, 1, d_model)`` fp32 audio code of an all-silence window."""
     w = model.config.audio.window
-    dev = next(model.parameters()).device
-    win = torch.as_tensor(np.tile(np.asarray(silence, np.float32), (1, 1, w, 1)), device=dev)
-    return model.audio(win)
+    return audio_codes(model, np.tile(np.asarray(silence, np.float32), (1, w, 1)), precision)
 
 
 @torch.no_grad()
-def audio_codes(model: JointModel, windows: np.ndarray, batch_frames: int = 32) -> torch.Tensor:
-    """``windows (T, W, D)`` -> ``(1, T, d_model)`` codes (frames are independent; 32-frame batches keep
-    the 2048-wide feed-forward activations in cache: 1.4x faster than 512 here)."""
+def audio_codes(model: JointModel, windows: np.ndarray, precision: str = "auto",
+                batch_frames: int | None = None) -> torch.Tensor:
+    """``windows (T, W, D)`` -> ``(1, T, d_model)`` fp32 codes.
+
+    Frames are independent, so they run in batches of ``batch_frames`` (default: the measured best for
+    the precision, :data:`psfa.inference.precision.BATCH_FRAMES`); ``precision`` is ``auto``, ``fp32``
+    or ``bf16`` (:mod:`psfa.inference.precision`).
+    """
     dev = next(model.parameters()).device
+    mode = resolve_precision(precision, dev)
+    step = batch_frames or BATCH_FRAMES[mode]
     x = torch.as_tensor(np.asarray(windows, np.float32), device=dev)
-    parts = [model.audio(x[k:k + batch_frames][None]) for k in range(0, len(x), batch_frames)]
-    return torch.cat(parts, dim=1)
+    with autocast(mode, dev):
+        parts = [model.audio(x[k:k + step][None]) for k in range(0, len(x), step)]
+    return torch.cat(parts, dim=1).float()
 
 
 class StreamingDecoder:
@@ -50,34 +57,37 @@ class StreamingDecoder:
     :func:`generate` on the whole sequence.
     """
 
-    def __init__(self, model: JointModel, style, silence: np.ndarray) -> None:
+    def __init__(self, model: JointModel, style, silence: np.ndarray, precision: str = "auto") -> None:
         self.model = model.eval()
         self.style = _style_tensor(model, style)
-        self.history = silence_code(model, silence).expand(1, model.history, -1).clone()
+        self.precision = precision
+        self.history = silence_code(model, silence, precision).expand(1, model.history, -1).clone()
 
     @torch.no_grad()
     def push(self, windows: np.ndarray) -> np.ndarray:
         """``windows (t, W, D)`` -> ``(t, N, 3)`` mm for those frames."""
         if len(windows) == 0:
             return np.zeros((0, self.model.num_vertices, 3), np.float32)
-        codes = torch.cat([self.history, audio_codes(self.model, windows)], dim=1)
+        codes = torch.cat([self.history, audio_codes(self.model, windows, self.precision)], dim=1)
         self.history = codes[:, -self.model.history:]
         return self.model.decomposition.decode(codes, self.style)[0].cpu().numpy()
 
 
 @torch.no_grad()
 def generate(model: JointModel, windows: np.ndarray, style, silence: np.ndarray, chunk: int | None = None,
-             progress=None) -> np.ndarray:
+             progress=None, precision: str = "auto") -> np.ndarray:
     """Displacements ``(T, N, 3)`` mm for ``windows (T, W, D)`` in style ``style (S,)``.
 
     ``chunk=None`` decodes the whole sequence at once; ``chunk=20`` runs causal chunks of 20 frames
-    with 8 history frames (streaming), with the same result.
+    with 8 history frames (streaming), with the same result. ``precision``: see
+    :mod:`psfa.inference.precision` (``fp32`` is bit-for-bit the training arithmetic).
     """
     model.eval()
     if chunk is None:
-        codes = torch.cat([silence_code(model, silence).expand(1, model.history, -1), audio_codes(model, windows)], 1)
+        codes = torch.cat([silence_code(model, silence, precision).expand(1, model.history, -1),
+                           audio_codes(model, windows, precision)], 1)
         return model.decomposition.decode(codes, _style_tensor(model, style))[0].cpu().numpy()
-    stream = StreamingDecoder(model, style, silence)
+    stream = StreamingDecoder(model, style, silence, precision)
     out = []
     for k in range(0, len(windows), chunk):
         out.append(stream.push(windows[k:k + chunk]))

@@ -204,7 +204,7 @@ def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -
 
 
 def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress: Progress | None = None,
-            transcript: str | None = None, chunk: int | None = None):
+            transcript: str | None = None, chunk: int | None = None, precision: str = "auto"):
     """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
 
     Loads the checkpoint and calls :func:`animate_loaded`; a long-lived process (the worker) keeps the
@@ -214,14 +214,17 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
     from psfa.training.checkpoint import load_checkpoint
 
     ck = load_checkpoint(checkpoint_dir)
-    return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk)
+    return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
+                          precision)
 
 
 def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,
-                   transcript: str | None = None, chunk: int | None = None):
+                   transcript: str | None = None, chunk: int | None = None, precision: str = "auto"):
     """:func:`animate` with a loaded checkpoint ``ck`` and its featurizer ``feat``.
 
     ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
+    ``precision`` (``auto`` / ``fp32`` / ``bf16``): the audio encoder's arithmetic
+    (:mod:`psfa.inference.precision`).
     """
     from psfa.export.animation import Animation
     from psfa.inference.generate import audio_to_windows, generate
@@ -240,7 +243,7 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
         if style.size != want:
             raise UserError(f"style code has {style.size} values; the checkpoint needs {want}",
                             code="style-mismatch")
-    disp = generate(ck.model, windows, style, feat.silence, chunk=chunk,
+    disp = generate(ck.model, windows, style, feat.silence, chunk=chunk, precision=precision,
                     progress=(lambda s, f: report("animate", 0.2 + 0.8 * f)) if chunk else None)
     identity = ck.identity if ck.identity is not None else ck.topology.template
     anim = Animation(displacements=disp.astype(np.float32), identity=np.asarray(identity, np.float32),
