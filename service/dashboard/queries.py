@@ -1,4 +1,4 @@
-"""Registry reads the pages need beyond service/registry/queries.py, and the retry action.
+"""Registry reads the pages need beyond service/registry/queries.py (which also has ``retry_job``).
 
 Every function takes ``tenant_id``: ``None`` means all tenants and is used only by admin pages.
 """
@@ -10,12 +10,10 @@ from typing import Any
 
 from sqlalchemy import or_, select
 
-from service.problems import Problem
 from service.registry.db import Registry
-from service.registry.ids import new_id
 from service.registry.queries import job_select
 from service.registry.models import (TERMINAL, Artifact, Job, JobLog, JobStatus, Recording, StyleVersion, Subject,
-                                     SubjectStatus, Tenant)
+                                     Tenant)
 from service.schemas.jobs import JobEnvelope
 
 PAGE_LOG_LINES = 200
@@ -127,40 +125,6 @@ def subject_page(registry: Registry, subject_id: str, tenant_id: str | None) -> 
         downloads = [a for a in arts if a.kind not in ("upload-video", "upload-audio")]
         return SubjectPage(subject, versions, recordings, [JobEnvelope.of(j) for j in job_rows], downloads,
                            uploads, preview)
-
-
-def retry_job(registry: Registry, job_id: str) -> Job:
-    """A new job with the input of a failed or canceled one (the old job stays as it was, for the record).
-
-    Retrying an enrollment puts its subject back to ``enrolling``. Raises Problem for unknown jobs,
-    jobs that are not finished unsuccessfully, and enrollments whose subject was deleted.
-    """
-    with registry.session() as s:
-        old = s.get(Job, job_id[:40])
-        if old is None:
-            raise Problem("not-found", f"no job {job_id!r}")
-        if old.status not in (JobStatus.failed.value, JobStatus.canceled.value):
-            raise Problem("conflict", f"job {old.id} is {old.status}; only failed or canceled jobs can be retried")
-        subject = s.get(Subject, old.subject_id) if old.subject_id else None
-        if old.subject_id and subject is None:
-            raise Problem("conflict", f"the subject {old.subject_id} of job {old.id} was deleted")
-        if old.style_version_id and s.get(StyleVersion, old.style_version_id) is None:
-            raise Problem("conflict", f"the style version {old.style_version_id} of job {old.id} was deleted")
-        pending = s.scalars(select(Job).where(Job.subject_id == old.subject_id, Job.status.notin_(TERMINAL)))
-        if any((j.input or {}).get("retry_of") == old.id for j in pending):
-            raise Problem("conflict", f"job {old.id} was already retried and the retry is not finished")
-        new = Job(id=new_id("job"), tenant_id=old.tenant_id, kind=old.kind, subject_id=old.subject_id,
-                  style_version_id=old.style_version_id, input={**(old.input or {}), "retry_of": old.id},
-                  queue=old.queue, max_attempts=old.max_attempts, webhook_url=old.webhook_url)
-        s.add(new)
-        if old.kind == "enroll" and subject is not None and subject.status == SubjectStatus.failed.value:
-            subject.status = SubjectStatus.enrolling.value
-            subject.error = None
-        s.flush()
-        s.add(JobLog(job_id=new.id, message=f"retry of {old.id}"))
-        s.add(JobLog(job_id=old.id, message=f"retried as {new.id}"))
-    with registry.session() as s:
-        return s.get(Job, new.id)
 
 
 def is_terminal(status: str) -> bool:

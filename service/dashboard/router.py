@@ -272,7 +272,7 @@ def admin_retry(job_id: str, request: Request, principal: Principal = Depends(re
     """Retry a failed or canceled job as a new job (admin; with a cookie session it needs X-CSRF-Token)."""
     registry = request.app.state.registry
 
-    job = dq.retry_job(registry, job_id)
+    job = rq.retry_job(registry, job_id)
     enqueue(request.app.state.celery, job)
     with registry.session() as s:
         return render_job(s, job)

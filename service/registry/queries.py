@@ -1,5 +1,5 @@
-"""Read-only registry queries for the dashboard and the health check. ``tenant_id=None`` = all tenants
-(admin views only)."""
+"""Registry queries the API, the dashboard and the health check share, and the one retry action
+(:func:`retry_job`). ``tenant_id=None`` = all tenants (admin views only)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,11 @@ from typing import Any
 
 from sqlalchemy import Select, func, select
 
+from service.problems import Problem
 from service.registry.db import Registry
-from service.registry.models import Job, JobStatus, Subject, WorkerHeartbeat, utcnow
+from service.registry.ids import new_id
+from service.registry.models import (TERMINAL, Job, JobLog, JobStatus, StyleVersion, Subject, SubjectStatus,
+                                     WorkerHeartbeat, utcnow)
 
 
 def job_select(tenant_id: str | None = None, status: str | None = None, kind: str | None = None,
@@ -84,3 +87,40 @@ def summary(registry: Registry, tenant_id: str | None = None) -> dict[str, Any]:
         "workers": [{"hostname": w.hostname, "pid": w.pid, "queues": w.queues, "last_seen": w.last_seen.isoformat(),
                      "current_job_id": w.current_job_id} for w in live_workers(registry)],
     }
+
+
+def retry_job(registry: Registry, job_id: str, tenant_id: str | None = None) -> Job:
+    """A new job with the input of a failed or canceled one (the old job stays as it was, for the record).
+
+    ``tenant_id``: only that tenant's jobs; another tenant's job is reported exactly like an unknown one
+    (``not-found``), so ids are not disclosed. ``None`` = any tenant (admins). Retrying an enrollment puts
+    its subject back to ``enrolling``. Raises Problem ``not-found`` for unknown jobs and ``conflict`` for
+    jobs that are not finished unsuccessfully, whose subject or style version was deleted, or whose
+    previous retry is not finished.
+    """
+    with registry.session() as s:
+        old = s.get(Job, job_id[:40])
+        if old is None or (tenant_id is not None and old.tenant_id != tenant_id):
+            raise Problem("not-found", f"no job {job_id!r}")
+        if old.status not in (JobStatus.failed.value, JobStatus.canceled.value):
+            raise Problem("conflict", f"job {old.id} is {old.status}; only failed or canceled jobs can be retried")
+        subject = s.get(Subject, old.subject_id) if old.subject_id else None
+        if old.subject_id and subject is None:
+            raise Problem("conflict", f"the subject {old.subject_id} of job {old.id} was deleted")
+        if old.style_version_id and s.get(StyleVersion, old.style_version_id) is None:
+            raise Problem("conflict", f"the style version {old.style_version_id} of job {old.id} was deleted")
+        pending = s.scalars(select(Job).where(Job.subject_id == old.subject_id, Job.status.notin_(TERMINAL)))
+        if any((j.input or {}).get("retry_of") == old.id for j in pending):
+            raise Problem("conflict", f"job {old.id} was already retried and the retry is not finished")
+        new = Job(id=new_id("job"), tenant_id=old.tenant_id, kind=old.kind, subject_id=old.subject_id,
+                  style_version_id=old.style_version_id, input={**(old.input or {}), "retry_of": old.id},
+                  queue=old.queue, max_attempts=old.max_attempts, webhook_url=old.webhook_url)
+        s.add(new)
+        if old.kind == "enroll" and subject is not None and subject.status == SubjectStatus.failed.value:
+            subject.status = SubjectStatus.enrolling.value
+            subject.error = None
+        s.flush()
+        s.add(JobLog(job_id=new.id, message=f"retry of {old.id}"))
+        s.add(JobLog(job_id=old.id, message=f"retried as {new.id}"))
+    with registry.session() as s:
+        return s.get(Job, new.id)

@@ -1,4 +1,4 @@
-"""``/v1/jobs``: list (filters, cursor pagination), show, cancel, logs."""
+"""``/v1/jobs``: list (filters, cursor pagination), show, cancel, retry, logs."""
 
 from __future__ import annotations
 
@@ -8,11 +8,12 @@ from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select
 
 from service.auth import Principal, require
-from service.deps import get_registry
+from service.deps import get_celery, get_registry
+from service.dispatch import enqueue
 from service.problems import Problem
 from service.registry.jobs import request_cancel
 from service.registry.models import TERMINAL, Job, JobLog
-from service.registry.queries import job_select
+from service.registry.queries import job_select, retry_job as retry_registry_job
 from service.routes.common import render_job, scoped_get
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope, JobList, JobLogs, JobStatusName, LogEntry
@@ -60,6 +61,18 @@ def cancel_job(job_id: str, principal: Principal = Depends(require("write")),
     request_cancel(registry, job_id)
     with registry.session() as s:
         return render_job(s, s.get(Job, job_id))
+
+
+@router.post("/{job_id}/retry", operation_id="retryJob", response_model=JobEnvelope, status_code=202,
+             responses={409: PROBLEM_RESPONSES[422] | {"description": "Not failed or canceled, or already retried"}})
+def retry_job(job_id: str, principal: Principal = Depends(require("write")), registry=Depends(get_registry),
+              celery=Depends(get_celery)) -> JobEnvelope:
+    """Retry a failed or canceled job as a new queued job with the same input (plus ``retry_of``); the old
+    job stays as it was. 409 for jobs that are queued, running or succeeded, or whose retry is unfinished."""
+    job = retry_registry_job(registry, job_id, None if principal.is_admin else principal.tenant_id)
+    enqueue(celery, job)
+    with registry.session() as s:
+        return render_job(s, job)
 
 
 @router.get("/{job_id}/logs", operation_id="getJobLogs", response_model=JobLogs)

@@ -24,7 +24,7 @@ def test_openapi_is_valid_3_1_with_stable_operation_ids() -> None:
     ids = [op["operationId"] for op in ops]
     assert len(ids) == len(set(ids)) and all(i[0].islower() and "_" not in i for i in ids), ids
     for want in ("createSubject", "listSubjects", "getSubject", "deleteSubject", "createAnimation", "listJobs",
-                 "getJob", "cancelJob", "getJobLogs", "downloadArtifact", "getHealth"):
+                 "getJob", "cancelJob", "retryJob", "getJobLogs", "downloadArtifact", "getHealth"):
         assert want in ids
     # every $ref resolves
     refs = set()

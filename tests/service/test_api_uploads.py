@@ -151,6 +151,34 @@ def test_cancel_queued_job_and_logs(api) -> None:
     _problem(api.client.post(f"/v1/jobs/{job['id']}/cancel", headers=api.h(api.key_b)), 404, "not-found")
 
 
+
+def test_retry_failed_job(api) -> None:
+    sub_a, sty_a = _ready_subject(api)
+    with api.app.state.registry.session() as s:
+        for jid, status in (("job_fail_a", "failed"), ("job_done_a", "succeeded"), ("job_wait_a", "queued")):
+            s.add(Job(id=jid, tenant_id="ten_a", kind="animate", subject_id=sub_a, style_version_id=sty_a,
+                      status=status, queue="cpu", input={"text": "x", "subject_id": sub_a},
+                      error={"code": "tts-failed", "detail": "no voice"} if status == "failed" else None))
+    r = api.client.post("/v1/jobs/job_fail_a/retry", headers=api.h())
+    assert r.status_code == 202, r.text
+    new = r.json()
+    assert new["id"] != "job_fail_a" and new["status"] == "queued" and new["kind"] == "animate"
+    assert new["input"] == {"text": "x", "subject_id": sub_a, "retry_of": "job_fail_a"}
+    old = api.client.get("/v1/jobs/job_fail_a", headers=api.h()).json()
+    assert old["status"] == "failed" and old["error"]["code"] == "tts-failed" and "retry_of" not in old["input"]
+    _problem(api.client.post("/v1/jobs/job_fail_a/retry", headers=api.h()), 409, "conflict")  # retry pending
+    for jid in ("job_done_a", "job_wait_a"):
+        _problem(api.client.post(f"/v1/jobs/{jid}/retry", headers=api.h()), 409, "conflict")
+    # another tenant's job looks exactly like a missing one, and nothing is created for it
+    other = _problem(api.client.post("/v1/jobs/job_fail_a/retry", headers=api.h(api.key_b)), 404, "not-found")
+    missing = _problem(api.client.post("/v1/jobs/job_nope/retry", headers=api.h(api.key_b)), 404, "not-found")
+    assert other["detail"].replace("job_fail_a", "") == missing["detail"].replace("job_nope", "")
+    # admin keys reach any tenant's job (here: its retry is still pending)
+    _problem(api.client.post("/v1/jobs/job_fail_a/retry", headers=api.h(api.admin)), 409, "conflict")
+    with api.app.state.registry.session() as s:
+        assert [j.id for j in s.scalars(select(Job)) if (j.input or {}).get("retry_of") == "job_fail_a"] == [new["id"]]
+
+
 def test_delete_subject_removes_artifacts(api, media) -> None:
     sid = _upload(api, media["ok_video"]).json()["subject"]["id"]
     folder = api.settings.data_dir / "artifacts" / "tenants" / "ten_a" / "subjects" / sid
