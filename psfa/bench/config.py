@@ -39,6 +39,14 @@ class TrainBudget:
     seed: int = 0
 
 
+#: The default training budget of the quality protocols. On the 2-core development machine eight variants
+#: must train within the 30-minute limit; the ``tiny`` network reaches 1000 steps of 4 pairs in about
+#: 1-4 minutes per variant, the ``base`` network about 120 (it fits almost nothing in 120 steps, so the
+#: earlier rankings measured how fast each variant starts, not what it learns). A machine with a GPU
+#: can pass ``--preset base --steps N`` (or ``paper``).
+BENCH_BUDGET = TrainBudget(preset="tiny", max_steps=1000, max_seconds=300.0, batch_pairs=4, lr=1e-3)
+
+
 @dataclass(frozen=True)
 class SyntheticQualityConfig:
     """The quality protocol on a generated corpus with exact style-swap ground truth."""
@@ -49,7 +57,7 @@ class SyntheticQualityConfig:
     """Sentences held out per subject (never trained on; every metric is measured on them)."""
     corpus_seed: int = 0
     variants: tuple[str, ...] = ALL_VARIANTS
-    budget: TrainBudget = field(default_factory=TrainBudget)
+    budget: TrainBudget = BENCH_BUDGET
     size: str = "default"
 
     def to_dict(self) -> dict:
@@ -61,7 +69,8 @@ class RealQualityConfig:
     """The quality protocol on a real person's clips (tracked, trained with auxiliary corpora)."""
 
     variants: tuple[str, ...] = REAL_VARIANTS
-    budget: TrainBudget = field(default_factory=lambda: TrainBudget(max_steps=120, max_seconds=240.0))
+    budget: TrainBudget = replace(BENCH_BUDGET, max_steps=600, max_seconds=240.0)
+    """Four variants per person (three persons): 600 steps keep a person near 10 minutes here."""
     synthetic_subjects: int = 4
     """The synthetic auxiliary corpus (what the service replays when no operator corpus is set)."""
     synthetic_sentences: int = 5

@@ -223,7 +223,13 @@ def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> d
 
 
 def style_swap_benchmark(work: Path, quick: bool, variants=("full", "naive-style-encoder", "no-two-pass"),
-                         steps: int | None = None, preset: str = "base", corpus_size: tuple[int, int] | None = None) -> dict:
+                         steps: int | None = None, preset: str = "base", corpus_size: tuple[int, int] | None = None,
+                         seeds: tuple[int, ...] = (0,)) -> dict:
+    """Style-swap error against exact ground truth for each variant, trained once per seed.
+
+    With several seeds every variant's figures are the mean over seeds; ``<figure>_per_seed`` lists
+    the swap errors per seed and ``seeds_full_better`` counts the seeds where ``full`` beat the variant.
+    """
     from psfa.data.synth import make_corpus
     from psfa.training.loop import train
     from psfa.training.presets import apply_ablation, get_preset
@@ -242,18 +248,55 @@ def style_swap_benchmark(work: Path, quick: bool, variants=("full", "naive-style
     train_corpus = _split_corpus(corpus, train_dir, test_ids)
     steps = steps or (120 if quick else 400)
     base = replace(get_preset(preset), epochs=10_000, max_steps=steps, batch_pairs=4, name="bench", init="scratch")
+    seeds = tuple(seeds) or (0,)
     out = {"protocol": {"subjects": subjects, "sentences_per_subject": sentences, "held_out_clips": len(test_ids),
                         "train_clips": len(train_corpus), "steps": steps, "batch_windows": 2 * base.batch_pairs,
-                        "network": f"preset {preset!r} architecture, trained from scratch", "seed": base.seed,
-                        "lr": base.lr}}
-    for v in variants:
-        cfg = base if v == "full" else apply_ablation(base, v)
-        t = time.perf_counter()
-        res = train(cfg, [train_corpus], work / f"swap-{v}", device="cpu")
-        out[v] = {"train_seconds": round(time.perf_counter() - t, 1), "final_loss": res.metrics.get("loss_total"),
-                  **swap_errors(work / f"swap-{v}", corpus, train_corpus, test_ids)}
-        log.info("swap %s: %s", v, out[v])
+                        "network": f"preset {preset!r} architecture, trained from scratch",
+                        "seed": ", ".join(map(str, seeds)), "seeds": list(seeds), "lr": base.lr}}
+    runs: dict[str, list[dict]] = {v: [] for v in variants}
+    for seed in seeds:
+        for v in variants:
+            cfg = replace(base if v == "full" else apply_ablation(base, v), seed=seed)
+            t = time.perf_counter()
+            res = train(cfg, [train_corpus], work / f"swap-{v}-{seed}", device="cpu")
+            runs[v].append({"train_seconds": round(time.perf_counter() - t, 1),
+                            "final_loss": res.metrics.get("loss_total"),
+                            **swap_errors(work / f"swap-{v}-{seed}", corpus, train_corpus, test_ids)})
+            log.info("swap %s seed %s: %s", v, seed, runs[v][-1])
+    for v, rs in runs.items():
+        out[v] = _mean_over_seeds(rs)
+        if v != "full" and "full" in runs:
+            out[v]["seeds_full_better"] = sum(f["swap_audio_mm"] < r["swap_audio_mm"] for f, r in zip(runs["full"], rs))
     return out
+
+
+def _mean_over_seeds(runs: list[dict]) -> dict:
+    out: dict = {}
+    for key in runs[0]:
+        vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+        if len(vals) == len(runs):
+            out[key] = round(float(np.mean(vals)), 4)
+    if len(runs) > 1:
+        for key in ("swap_audio_mm", "swap_audio_lips_mm"):
+            out[f"{key}_per_seed"] = [r[key] for r in runs]
+            out[f"{key}_sd"] = round(float(np.std([r[key] for r in runs], ddof=1)), 4)
+    return out
+
+
+def run_swap(out_dir: Path, work: Path, seeds: tuple[int, ...], steps: int, preset: str,
+             variants: tuple[str, ...] = ("full", "naive-style-encoder", "no-two-pass")) -> dict:
+    """``psfa bench swap``: the style-swap comparison over several seeds, into results.json + report.md."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results = {"machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+               f"style_swap_{steps:04d}_steps": style_swap_benchmark(Path(work), False, variants, steps, preset,
+                                                                      seeds=seeds)}
+    results["seconds"] = round(time.perf_counter() - t0, 1)
+    results["machine_after"] = _machine()
+    (out_dir / "results.json").write_text(json.dumps(results, indent=1))
+    write_report(results, out_dir / "report.md")
+    return results
 
 
 def synthetic_recording(seconds: float, seed: int = 7):
@@ -382,18 +425,22 @@ def write_report(results: dict, path: Path) -> None:
         lines += [f"## Style swap against exact ground truth (synthetic corpus, held-out sentences; `{key}`)", "",
                   f"{p['subjects']} subjects x {p['sentences_per_subject']} sentences; {p['held_out_clips']} held-out clips "
                   f"(2 per subject, never seen in training), {p['train_clips']} training clips; every variant trained "
-                  f"from scratch for {p['steps']} steps of {p['batch_windows']} windows ({p['network']}, seed {p['seed']}). "
+                  f"from scratch for {p['steps']} steps of {p['batch_windows']} windows ({p['network']}, seed(s) {p['seed']}; "
+                  "with several seeds each figure is the mean over seeds ± the standard deviation between seeds). "
                   "For each held-out clip of subject p and each other subject q: the audio driven through the model "
                   "with q's style code (from q's longest training clip) against the generator's exact rendering of "
                   "that clip's timeline in q's style (`psfa.data.synth.restyle`). Mean per-vertex distance, mm.", "",
-                  "| variant | swap, face (mm) | swap, lips (mm) | content-path swap, face | own style, face | final loss | train s |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| variant | swap, face (mm) | swap, lips (mm) | content-path swap, face | own style, face | final loss | train s | seeds where full is lower |",
+                  "|---|---|---|---|---|---|---|---|"]
         for k, r in s.items():
             if k == "protocol":
                 continue
-            lines.append(f"| {k} | {_fmt(r.get('swap_audio_mm'), 4)} | {_fmt(r.get('swap_audio_lips_mm'), 4)} | "
+            sd = f" ± {_fmt(r['swap_audio_mm_sd'], 4)}" if "swap_audio_mm_sd" in r else ""
+            sd_l = f" ± {_fmt(r['swap_audio_lips_mm_sd'], 4)}" if "swap_audio_lips_mm_sd" in r else ""
+            won = f"{r['seeds_full_better']} of {len(p.get('seeds', [0]))}" if "seeds_full_better" in r else "-"
+            lines.append(f"| {k} | {_fmt(r.get('swap_audio_mm'), 4)}{sd} | {_fmt(r.get('swap_audio_lips_mm'), 4)}{sd_l} | "
                          f"{_fmt(r.get('swap_content_mm'), 4)} | {_fmt(r.get('self_audio_mm'), 4)} | "
-                         f"{_fmt(r.get('final_loss'), 2)} | {r.get('train_seconds')} |")
+                         f"{_fmt(r.get('final_loss'), 2)} | {r.get('train_seconds')} | {won} |")
         first = next((r for k, r in s.items() if k != "protocol"), {})
         lines += ["", f"References: the clip left in its own style scores {_fmt(first.get('reference_unchanged_clip_mm'), 4)} mm "
                   f"(lips {_fmt(first.get('reference_unchanged_clip_lips_mm'), 4)}); predicting no motion at all scores "

@@ -1,4 +1,4 @@
-"""``psfa bench quality`` and ``psfa bench speed``: measured figures into results.json + report.md + PNGs."""
+"""``psfa bench quality``, ``speed`` and ``swap``: measured figures into results.json + report.md + PNGs."""
 
 from __future__ import annotations
 
@@ -54,6 +54,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--deadline", type=float, default=None,
                    help="start no further per-topic suite after this many seconds (0: none; --quick: 150)")
     s.set_defaults(func=run_speed)
+    w = bsub.add_parser("swap", help="style-swap error vs exact ground truth: full vs ablations, several seeds")
+    w.add_argument("--seeds", default="0,1,2", help="comma-separated training seeds (default 0,1,2)")
+    w.add_argument("--steps", type=int, default=1200, help="training steps per variant and seed")
+    w.add_argument("--preset", default="tiny", help="network preset (default tiny: 2-core CPU budget)")
+    w.add_argument("--variants", default="full,naive-style-encoder,no-two-pass")
+    w.add_argument("--out", type=Path, default=None, help="output folder (default docs/benchmarks/swap)")
+    w.add_argument("--work", type=Path, default=None, help="scratch folder")
+    w.set_defaults(func=run_swap)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -111,6 +119,23 @@ def run_quality(args: argparse.Namespace) -> int:
     bar = _progress_bar()
     run(out, work, synthetic, real, persons, args.aux, notes, progress=bar)
     sys.stderr.write("\n")
+    sys.stdout.write(f"wrote {out / 'results.json'} and {out / 'report.md'}\n")
+    return 0
+
+
+def run_swap(args: argparse.Namespace) -> int:
+    from psfa.bench.config import check_variants
+    from psfa.bench.method import run_swap as run
+
+    try:
+        seeds = tuple(int(x) for x in args.seeds.split(",") if x.strip())
+    except ValueError:
+        raise UserError(f"--seeds must be comma-separated integers, got {args.seeds!r}") from None
+    variants = check_variants(args.variants.split(","))
+    if "full" not in variants:
+        raise UserError("--variants must include full (the others are compared with it)")
+    out = args.out or DEFAULT_OUT / "swap"
+    run(out, args.work or _default_work("swap"), seeds, args.steps, args.preset, variants)
     sys.stdout.write(f"wrote {out / 'results.json'} and {out / 'report.md'}\n")
     return 0
 

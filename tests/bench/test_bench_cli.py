@@ -22,9 +22,13 @@ def test_speed_tiny(tmp_path, settings_env):
     assert main(["bench", "speed", "--tiny", "--out", str(out)]) == 0
     res = json.loads((out / "results.json").read_text())
     net = res["network"]["tiny"]
-    for key in ("network_rtf", "end_to_end_rtf", "flops_per_frame", "achieved_to_peak", "chunked_vs_naive_gain"):
+    for key in ("network_rtf", "network_rtf_fp32", "network_rtf_bf16", "end_to_end_rtf", "flops_per_frame",
+                "achieved_to_peak", "chunked_vs_naive_gain"):
         assert isinstance(net[key], float) and net[key] > 0, key
-    assert res["machine"]["cores"] >= 1 and res["peak_matmul_flops"] > 0
+    assert net["precision"] in ("fp32", "bf16") and set(net["batch_sweep_rtf"]) == {"fp32", "bf16"}
+    assert res["machine"]["cores"] >= 1 and res["peak_matmul_flops"] > 0 and res["peak_matmul_flops_bf16"] > 0
+    err = res["precision_error"]  # bf16 vs fp32 on the shipped base model: small next to the motion
+    assert 0 < err["lip_mean_abs_diff_mm"] < 0.05 * err["lip_motion_mean_mm"]
     report = (out / "report.md").read_text()
     assert "FLOPs per output frame" in report and "Machine:" in report
     _png(out / res["files"]["rtf"])
@@ -48,6 +52,25 @@ def test_quality_tiny_synthetic(tmp_path, settings_env, monkeypatch):
     assert "| `full` |" in report and "Paper ordering" in report
     for name in res["files"].values():
         _png(out / name)
+
+
+def test_swap_two_seeds(tmp_path, settings_env):
+    out = tmp_path / "swap"
+    rc = main(["bench", "swap", "--seeds", "0,1", "--steps", "2", "--out", str(out), "--work", str(tmp_path / "w")])
+    assert rc == 0
+    res = json.loads((out / "results.json").read_text())
+    swap = res["style_swap_0002_steps"]
+    assert swap["protocol"]["seeds"] == [0, 1]
+    for v in ("full", "naive-style-encoder", "no-two-pass"):
+        assert len(swap[v]["swap_audio_mm_per_seed"]) == 2 and swap[v]["swap_audio_mm"] > 0, v
+        assert swap[v]["swap_audio_mm"] == round(sum(swap[v]["swap_audio_mm_per_seed"]) / 2, 4)
+    assert 0 <= swap["naive-style-encoder"]["seeds_full_better"] <= 2
+    assert "seeds where full is lower" in (out / "report.md").read_text()
+
+
+def test_swap_bad_seeds_is_one_line_error(tmp_path, capsys):
+    assert main(["bench", "swap", "--seeds", "a,b", "--out", str(tmp_path)]) != 0
+    assert "--seeds must be comma-separated integers" in capsys.readouterr().err
 
 
 def _recording_from_synthetic(root: Path):
