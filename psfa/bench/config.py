@@ -37,6 +37,8 @@ class TrainBudget:
     batch_pairs: int = 8
     lr: float | None = None
     seed: int = 0
+    featurizer: str | None = None
+    """Audio features of every variant (``None``: the preset's, ``logmel``); e.g. ``logmel+phones``."""
 
 
 #: The default training budget of the quality protocols. On the 2-core development machine eight variants
@@ -145,10 +147,12 @@ def speed_config(size: str = "default") -> SpeedConfig:
     return SpeedConfig()
 
 
-def with_budget(cfg, preset: str | None = None, steps: int | None = None, seconds: float | None = None):
+def with_budget(cfg, preset: str | None = None, steps: int | None = None, seconds: float | None = None,
+                featurizer: str | None = None):
     """``cfg`` (a synthetic or real config) with its training budget overridden where given."""
     b = cfg.budget
-    b = replace(b, preset=preset or b.preset, max_steps=steps or b.max_steps, max_seconds=seconds or b.max_seconds)
+    b = replace(b, preset=preset or b.preset, max_steps=steps or b.max_steps, max_seconds=seconds or b.max_seconds,
+                featurizer=featurizer or b.featurizer)
     return replace(cfg, budget=b)
 
 

@@ -344,9 +344,13 @@ def fast_enroll_time(work: Path, seconds: float, base_model: Path) -> dict:
             "avd_l_mm_train_clips": res.metrics.get("avd_l_mm_train_clips")}
 
 
-def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "throughput", "fast", "swap"),
+def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "throughput", "fast"),
         work: Path | None = None) -> dict:
-    """Run the method benchmark; ``quick`` shrinks every part (CI). Writes method.json + method.md."""
+    """Run the method benchmark; ``quick`` shrinks every part (CI). Writes method.json + method.md.
+
+    The ``swap`` part (a quality comparison, minutes of training per variant) is not in the default
+    speed run; ``psfa bench swap`` runs it over several seeds.
+    """
     from psfa.data.synth import make_corpus
     from psfa.inference.pipeline import default_base_model
     from psfa.topology import get_topology

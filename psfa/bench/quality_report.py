@@ -19,22 +19,44 @@ def _budget_sentence(variants: dict) -> str:
     secs = [v["train"].get("seconds") for v in variants.values() if v.get("train")]
     if not steps:
         return ""
-    return (f"each variant trained for {min(steps)}-{max(steps)} steps ({fmt(min(secs), 0)}-{fmt(max(secs), 0)} s of "
-            "training on this machine), a small fraction of the paper's 50 epochs over a VOCASET-sized corpus")
+    return (f"each variant trained once (one seed) for {min(steps)}-{max(steps)} steps ({fmt(min(secs), 0)}-"
+            f"{fmt(max(secs), 0)} s on this machine), far less than the paper's 50 epochs over VOCASET")
+
+
+#: Our reading of each way the paper's AVD-L ordering can break (printed only where it breaks).
+_PAIR_READINGS = {
+    ("full", "style-embedding"):
+        "`style-embedding` looks up one learned code per training subject, and every subject evaluated here is a "
+        "training subject, so it is never asked for what the style encoder exists for: a person it has not seen "
+        "(the service's enroll).",
+    ("style-embedding", "baseline"):
+        "`baseline` trains one model on each subject's own clips, so it is judged on the very subject it fits "
+        "and pays nothing for sharing one network between styles.",
+    ("baseline", "naive-style-encoder"):
+        "`baseline` sees only its own subject's clips while every other variant pools all subjects' clips; with "
+        "this little data per subject, pooled training of the audio-to-content mapping outweighs the style mixing "
+        "that the naive encoder suffers (compare the variants' *nearer p* / mixing figures).",
+}
 
 
 def _why(holds: bool | None, variants: dict, where: str, real: bool = False) -> list[str]:
+    """Where the paper's ordering breaks: the measured gap of each broken pair and our reading of it."""
     if holds is not False:
         return []
-    lines = [f"**Why it does not reproduce on {where} (our reading, not a measurement):** {_budget_sentence(variants)}. "
-             "This early in training the ranking says how fast each variant fits, not what it converges to: the "
-             "full model optimises six loss terms through two passes, while a lookup-table style or a "
-             "single-pass encoder has less to fit. No repeated seeds were run, so differences of a few "
-             "hundredths of a mm may be noise."]
-    if "baseline" in variants:
-        lines.append("`baseline` trains on the subject's data only, so on held-out sentences of the same "
-                     "subject it is not penalised for cross-subject generalisation, which is where the style code "
-                     "earns its keep in the paper.")
+    from psfa.bench.report import PAPER_ORDER
+
+    avd = {k: v["avd_l_mm"] for k, v in variants.items() if v.get("avd_l_mm") is not None}
+    present = [v for v in PAPER_ORDER if v in avd]
+    lines = [f"**Where and why it does not reproduce on {where} (the gaps are measured, the reasons are our "
+             f"reading):** {_budget_sentence(variants)}."]
+    for a, b in zip(present, present[1:]):
+        if avd[a] < avd[b]:
+            continue
+        gap = avd[a] - avd[b]
+        rel = gap / avd[b] if avd[b] else float("nan")
+        size = ("too small for one seed to settle" if rel < 0.02 else "a clear gap")
+        lines.append(f"- `{a}` is {fmt(gap, 3)} mm ({fmt(100 * rel, 1)}%) above `{b}`, {size}. "
+                     + _PAIR_READINGS.get((a, b), ""))
     return lines
 
 
@@ -45,7 +67,8 @@ def synthetic_section(syn: dict) -> list[str]:
     out = ["## Synthetic corpus (exact ground truth)", "",
            f"{corp['train_clips']} training clips ({corp['train_minutes']:.1f} min) and {corp['heldout_clips']} "
            f"held-out clips ({corp['heldout_minutes']:.1f} min) of {len(corp['subjects'])} generated subjects "
-           f"({c['heldout']} sentence(s) per subject never trained on); network preset `{c['budget']['preset']}`, "
+           f"({c['heldout']} sentence(s) per subject never trained on); network preset `{c['budget']['preset']}` "
+           f"with `{c['budget'].get('featurizer') or 'logmel'}` features, "
            f"at most {c['budget']['max_steps']} steps or {c['budget']['max_seconds']:g} s per variant "
            "(`baseline`: one model per subject, each with 1/subjects of that budget). Run took "
            f"{fmt(syn['seconds'], 0)} s.", "",
@@ -91,7 +114,8 @@ def real_section(real: dict) -> list[str]:
            "prediction closes, so that a mouth that never opens cannot score a perfect recall unnoticed.", ""]
     b = real.get("config", {}).get("budget", {})
     if b:
-        out += [f"Every variant: network preset `{b.get('preset')}` trained from scratch, at most "
+        out += [f"Every variant: network preset `{b.get('preset')}` with `{b.get('featurizer') or 'logmel'}` "
+                "audio features, trained from scratch, at most "
                 f"{b.get('max_steps')} steps or {b.get('max_seconds'):g} s of training (seed {b.get('seed')}); the "
                 "paper trains 50 epochs. Figures from so short a training test the pipeline more than the method.",
                 ""]

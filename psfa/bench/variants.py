@@ -32,6 +32,8 @@ def variant_config(variant: str, budget: TrainBudget, share: float = 1.0) -> Tra
                        "batch_pairs": budget.batch_pairs, "seed": budget.seed}
     if budget.lr is not None:
         overrides["lr"] = budget.lr
+    if budget.featurizer:
+        overrides["featurizer"] = budget.featurizer
     return replace(cfg, name=f"bench-{variant}", **overrides)
 
 

@@ -44,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--preset", default=None, help="network preset every variant is built from (default: base)")
     q.add_argument("--steps", type=int, default=None, help="training steps per variant (overrides the size)")
     q.add_argument("--max-seconds", type=float, default=None, help="training time cap per variant")
+    q.add_argument("--featurizer", default=None,
+                   help="audio features of every variant (default the preset's: logmel), e.g. logmel+phones")
     q.set_defaults(func=run_quality)
 
     s = bsub.add_parser("speed", help="tracking, training, inference RTF, FLOPs vs peak, render, API latency")
@@ -111,7 +113,12 @@ def run_quality(args: argparse.Namespace) -> int:
                     persons = []
                     notes.append("quick: the shared-data persons are skipped (run without --quick, or --person)")
     real = real_config(size, variants or REAL_VARIANTS) if persons else None
-    override = {"preset": args.preset, "steps": args.steps, "seconds": args.max_seconds}
+    if args.featurizer:
+        from psfa.audio.features import get_featurizer
+
+        get_featurizer(args.featurizer)  # an unknown name fails here, before any training
+    override = {"preset": args.preset, "steps": args.steps, "seconds": args.max_seconds,
+                "featurizer": args.featurizer}
     if any(v is not None for v in override.values()):
         notes.append("budget override: " + ", ".join(f"{k}={v}" for k, v in override.items() if v is not None))
     synthetic = with_budget(synthetic, **override) if synthetic is not None else None
