@@ -47,7 +47,7 @@ def headline_rows(results: dict) -> list[tuple[str, object, str]]:
 
 
 #: Figure names of the per-topic suites that answer the issue's speed questions.
-HEADLINE = re.compile(r"(fps|rtf|windows_per_second|latency|personali[sz]e|wall_s|enroll)", re.I)
+HEADLINE = re.compile(r"(fps|rtf|windows_per_second|latency|p50|rps|personali[sz]e|wall_s|enroll)", re.I)
 
 
 def topic_headlines(results: dict, per_topic: int = 12) -> list[tuple[str, str, object]]:
