@@ -117,7 +117,8 @@ def real_section(real: dict) -> list[str]:
         out += [f"Every variant: network preset `{b.get('preset')}` with `{b.get('featurizer') or 'logmel'}` "
                 "audio features, trained from scratch, at most "
                 f"{b.get('max_steps')} steps or {b.get('max_seconds'):g} s of training (seed {b.get('seed')}); the "
-                "paper trains 50 epochs. Figures from so short a training test the pipeline more than the method.",
+                "paper trains a larger network for 50 epochs. With one seed, differences of about 1% between "
+                "variants are not separations.",
                 ""]
     for p in real["persons"]:
         thr = p["closure_threshold"]
