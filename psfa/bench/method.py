@@ -275,7 +275,7 @@ def _mean_over_seeds(runs: list[dict]) -> dict:
     for key in runs[0]:
         vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
         if len(vals) == len(runs):
-            out[key] = round(float(np.mean(vals)), 4)
+            out[key] = round(float(np.mean(vals)), 1 if key == "train_seconds" else 4)
     if len(runs) > 1:
         for key in ("swap_audio_mm", "swap_audio_lips_mm"):
             out[f"{key}_per_seed"] = [r[key] for r in runs]
