@@ -4,24 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from psfa.audio.features import get_featurizer
 from psfa.audio.windows import audio_windows
 from psfa.inference.generate import decode_content_only, decode_style_only, generate
 from psfa.inference.style import interpolate_styles
-from psfa.models import build_model
-from psfa.training.presets import get_preset
 
 
 @pytest.fixture(scope="module")
-def model(topology):
-    torch.manual_seed(0)
-    m = build_model(get_preset("tiny").model, topology.template, topology.triangles).eval()
-    # a non-trivial basis so outputs are not all tiny
-    with torch.no_grad():
-        m.decomposition.decoder.basis.weight.normal_()
-    return m
+def model(tiny_model):
+    return tiny_model
 
 
 def _style(model):

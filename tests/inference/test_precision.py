@@ -4,23 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from psfa.audio.windows import audio_windows
 from psfa.errors import UserError
 from psfa.inference import precision
 from psfa.inference.generate import generate
-from psfa.models import build_model
-from psfa.training.presets import get_preset
 
 
 @pytest.fixture(scope="module")
-def model(topology):
-    torch.manual_seed(0)
-    m = build_model(get_preset("tiny").model, topology.template, topology.triangles).eval()
-    with torch.no_grad():
-        m.decomposition.decoder.basis.weight.normal_()
-    return m
+def model(tiny_model):
+    return tiny_model
 
 
 @pytest.fixture(scope="module")
