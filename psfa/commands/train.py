@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="override the preset's step cap")
     p.add_argument("--max-seconds", type=float, default=None, help="override the preset's time cap")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--featurizer", default=None,
+                   help="audio features, e.g. logmel+phones (default the preset's; fine-tuning keeps the init's)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is fastest on a busy machine)")
     p.add_argument("--resume", action="store_true", help="continue the run saved in -o")
@@ -47,8 +49,13 @@ def run(args: argparse.Namespace) -> int:
     from psfa.training.loop import train
     from psfa.training.presets import get_preset
 
+    if args.featurizer:
+        from psfa.audio.features import get_featurizer
+
+        get_featurizer(args.featurizer)  # an unknown name fails here, before any corpus is read
     overrides = {k: v for k, v in {"epochs": args.epochs, "max_steps": args.max_steps,
-                                   "max_seconds": args.max_seconds, "seed": args.seed}.items() if v is not None}
+                                   "max_seconds": args.max_seconds, "seed": args.seed,
+                                   "featurizer": args.featurizer}.items() if v is not None}
     config = get_preset(args.preset, **overrides)
     corpora = []
     try:

@@ -40,3 +40,22 @@ def test_train_style_animate(tmp_path, capsys):
     assert main(["style", str(tmp_path / "missing"), str(corpus.root), "-o", str(style)]) == 2
     assert "not a folder" in capsys.readouterr().err
     assert main(["train", "--preset", "nope", "--corpus", str(corpus.root), "-o", str(ck)]) == 2
+
+
+def test_train_with_another_featurizer(tmp_path, capsys):
+    """--featurizer trains on those features and the checkpoint says so (animate then uses them)."""
+    from psfa.data.synth import make_corpus
+    from psfa.training.checkpoint import load_checkpoint
+
+    corpus = make_corpus(tmp_path / "corpus", subjects=2, sentences=2, seed=4)
+    ck = tmp_path / "ck"
+    assert main(["train", "--preset", "tiny", "--featurizer", "logmel+phones", "--corpus", str(corpus.root),
+                 "--max-steps", "1", "--threads", "1", "-o", str(ck)]) == 0
+    loaded = load_checkpoint(ck)
+    assert loaded.featurizer == "logmel+phones"
+    assert loaded.model.config.audio.feature_dim > 40  # log-mel (40) plus the phone classes
+    capsys.readouterr()
+    assert main(["train", "--preset", "tiny", "--featurizer", "nope", "--corpus", str(corpus.root),
+                 "-o", str(tmp_path / "ck2")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown featurizer 'nope'" in err and len(err.strip().splitlines()) == 1
