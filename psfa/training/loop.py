@@ -133,6 +133,11 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
         log.info("resuming %s", out_dir)
     else:
         resume = False
+    if init is not None and not resume:  # fine-tuning keeps the base's audio features (and their size)
+        base_featurizer = read_meta(init).get("featurizer")
+        if base_featurizer and base_featurizer != config.featurizer:
+            log.info("fine-tuning uses the base model's featurizer %s", base_featurizer)
+            config = replace(config, featurizer=base_featurizer)
     featurizer = get_featurizer(config.featurizer)
     if config.model.audio.feature_dim != featurizer.dim and init is None and not resume:
         config = replace(config, model=replace(config.model, audio=replace(config.model.audio, feature_dim=featurizer.dim)))

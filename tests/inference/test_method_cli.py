@@ -54,6 +54,11 @@ def test_train_with_another_featurizer(tmp_path, capsys):
     loaded = load_checkpoint(ck)
     assert loaded.featurizer == "logmel+phones"
     assert loaded.model.config.audio.feature_dim > 40  # log-mel (40) plus the phone classes
+    # fine-tuning it (as enroll fine-tunes the base) keeps its features, whatever the preset names
+    tuned = tmp_path / "tuned"
+    assert main(["train", "--preset", "tiny", "--init", str(ck), "--corpus", str(corpus.root), "--max-steps", "1",
+                 "--threads", "1", "-o", str(tuned)]) == 0
+    assert load_checkpoint(tuned).featurizer == "logmel+phones"
     capsys.readouterr()
     assert main(["train", "--preset", "tiny", "--featurizer", "nope", "--corpus", str(corpus.root),
                  "-o", str(tmp_path / "ck2")]) == 2
