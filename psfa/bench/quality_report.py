@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from psfa.bench.machine import markdown_header
-from psfa.bench.report import fmt, ordering_check, table
+from psfa.bench.report import PAPER_ORDER, fmt, ordering_check, table
 
 
 def _get(d: dict | None, *keys):
@@ -39,12 +39,10 @@ _PAIR_READINGS = {
 }
 
 
-def _why(holds: bool | None, variants: dict, where: str, real: bool = False) -> list[str]:
+def _why(holds: bool | None, variants: dict, where: str) -> list[str]:
     """Where the paper's ordering breaks: the measured gap of each broken pair and our reading of it."""
     if holds is not False:
         return []
-    from psfa.bench.report import PAPER_ORDER
-
     avd = {k: v["avd_l_mm"] for k, v in variants.items() if v.get("avd_l_mm") is not None}
     present = [v for v in PAPER_ORDER if v in avd]
     lines = [f"**Where and why it does not reproduce on {where} (the gaps are measured, the reasons are our "
@@ -134,7 +132,7 @@ def real_section(real: dict) -> list[str]:
         out.append(table(["variant", "AVD-L mm", "AVD-F mm", "closure gap err mm", "closure recall",
                           "false closures", "GT closures", "steps", "train s"], rows))
         holds, sentence = ordering_check({k: v["avd_l_mm"] for k, v in p["variants"].items()})
-        out += ["", f"Paper ordering: {sentence}.", ""] + _why(holds, p["variants"], p["name"], real=True)
+        out += ["", f"Paper ordering: {sentence}.", ""] + _why(holds, p["variants"], p["name"])
         for note in p.get("notes", []):
             out.append(f"- note: {note}")
         files = p.get("files", {})
