@@ -33,6 +33,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--subject", help="one subject id for all videos (default: each video's file stem)")
     a.add_argument("--max-clip-seconds", type=float, default=10.0)
     a.set_defaults(func=run_add)
+    x = csub.add_parser("aux", help="track the clips of a MANIFEST.tsv folder into a corpus, one subject per person")
+    x.add_argument("manifest", type=Path, help="MANIFEST.tsv or its folder (e.g. ../shared/data/aux)")
+    x.add_argument("--out", type=Path, help="corpus folder (created; a rerun resumes); required unless --list")
+    x.add_argument("--use", choices=("train+ship", "measure-only", "all"), default="train+ship",
+                   help="rows by licence: train+ship (default; may train a shipped model), measure-only, all")
+    x.add_argument("--exclude-person", action="append", default=[], metavar="PERSON",
+                   help="leave this person out (repeatable; e.g. MEAD-M003)")
+    x.add_argument("--list", action="store_true", help="print the selected rows and persons, track nothing")
+    x.set_defaults(func=run_aux)
     i = csub.add_parser("info", help="subjects, clips, minutes, shared sentences and pairs of a corpus")
     i.add_argument("dir", type=Path)
     i.set_defaults(func=run_info)
@@ -73,6 +82,31 @@ def run_add(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     seconds = sum(i.seconds for i in infos)
     sys.stdout.write(f"added {len(infos)} clips ({seconds:.1f} s) to {args.dir}\n")
+    return 0
+
+
+def run_aux(args: argparse.Namespace) -> int:
+    from psfa.data.corpus import CorpusError
+    from psfa.data.manifest import USES, read_manifest, select_rows
+    from psfa.tracking.corpus import add_manifest_rows
+
+    uses = USES if args.use == "all" else (args.use,)
+    rows = select_rows(read_manifest(args.manifest), uses, tuple(args.exclude_person))
+    if not rows:
+        raise UserError(f"no manifest row has use {args.use!r} after the exclusions")
+    if args.list:
+        sys.stdout.write("".join(f"{r.person}\t{r.use}\t{r.seconds:.1f}\t{r.path.name}\n" for r in rows))
+        return 0
+    if args.out is None:
+        raise UserError("--out is required (the corpus folder to write)")
+    try:
+        with progress_bar("corpus aux") as progress:
+            infos = add_manifest_rows(args.out, rows, progress=progress)
+    except CorpusError as exc:
+        raise UserError(str(exc)) from exc
+    persons = len({r.person for r in rows})
+    sys.stdout.write(f"{len(rows)} videos of {persons} persons in {args.out}; added {len(infos)} clips "
+                     f"({sum(i.seconds for i in infos):.1f} s) this run\n")
     return 0
 
 

@@ -10,12 +10,16 @@ from __future__ import annotations
 import logging
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from psfa.data.corpus import ClipInfo, Corpus
+from psfa.errors import InputMediaError
 from psfa.tracking.config import TrackConfig
 from psfa.tracking.pipeline import track
 from psfa.tracking.recording import safe_stem
+
+if TYPE_CHECKING:
+    from psfa.data.manifest import ManifestRow
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +59,45 @@ def add_videos(corpus_dir: Path | str, videos: Sequence[Path | str], progress: C
             clip.meta["tracking"] = {k: rec.quality[k] for k in ("tracked_fraction", "jitter_stable_mm", "face_size_px")}
             added.append(corpus.add(clip))
         log.info("%s: %d clips (%.1f s) added to %s", video.name, len(clips), sum(c.seconds for c in clips), corpus.root)
+    if progress is not None:
+        progress("done", 1.0)
+    return added
+
+
+def add_manifest_rows(corpus_dir: Path | str, rows: Sequence["ManifestRow"],
+                      progress: Callable[[str, float], None] | None = None, *, max_clip_seconds: float = 10.0
+                      ) -> list[ClipInfo]:
+    """Track manifest rows into a corpus, one subject per person; resumable.
+
+    Every finished video is recorded in ``CORPUS/sources.json`` (path, person, use, licence), which a
+    model card reads to name its sources; a second call skips those videos. A video that cannot be
+    used (too short, no face) is logged and listed with ``skipped`` and its reason. Returns the added clips.
+    """
+    import json
+
+    from psfa.data.corpus import atomic_write_json
+
+    corpus_dir = Path(corpus_dir)
+    ledger = corpus_dir / "sources.json"
+    done: list[dict] = json.loads(ledger.read_text()) if ledger.is_file() else []
+    seen = {d["video"] for d in done}
+    todo = [r for r in rows if r.path.name not in seen]
+    added: list[ClipInfo] = []
+    for i, row in enumerate(todo):
+        def step(stage: str, fraction: float, i: int = i) -> None:
+            if progress is not None:
+                progress(stage, (i + fraction) / len(todo))
+
+        entry = {"video": row.path.name, "person": row.person, "use": row.use, "license": row.license,
+                 "description": row.description}
+        try:
+            added += add_videos(corpus_dir, [row.path], progress=step, subject=row.person,
+                                max_clip_seconds=max_clip_seconds)
+        except InputMediaError as exc:  # one unusable clip (too short, no face) does not stop the corpus
+            log.warning("skipping %s: %s", row.path.name, exc)
+            entry["skipped"] = str(exc)
+        done.append(entry)
+        atomic_write_json(ledger, done)
     if progress is not None:
         progress("done", 1.0)
     return added
