@@ -17,7 +17,7 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
-from psfa.audio.features import Featurizer, LogMel, corpus_features
+from psfa.audio.features import Featurizer, LogMel, augmented_features, corpus_features
 from psfa.audio.windows import audio_windows
 from psfa.data.corpus import Corpus, CorpusError
 from psfa.data.dtw import warp
@@ -64,11 +64,15 @@ class PairSampler:
         seed: epoch e shuffles with ``default_rng([seed, e])``.
         subjects: subject ids to use, in this order (default: all, sorted).
         width: feature frames per audio window (16 in the paper).
+        augment: audio augmentation (:class:`psfa.audio.augment.AugmentConfig`); each window reads the
+            features of one of its clip's ``variants`` at random (clean included). None: clean only.
+        repeats: per corpus (by position), how many times each of its windows is visited per epoch
+            (e.g. a small real corpus beside a large synthetic one); missing entries count 1.
     """
 
     def __init__(self, corpora: list[Corpus], featurizer: Featurizer, batch_pairs: int, window: int = 20,
                  history: int = 8, hop: int = 5, seed: int = 0, subjects: list[str] | None = None,
-                 width: int = 16) -> None:
+                 width: int = 16, augment=None, repeats: tuple[int, ...] = ()) -> None:
         if not corpora:
             raise CorpusError("PairSampler needs at least one corpus")
         if len({c.topology for c in corpora}) > 1:
@@ -82,6 +86,7 @@ class PairSampler:
         self.hop = hop
         self.seed = seed
         self.width = width
+        self.augment = augment if augment is not None and augment.variants > 1 else None
         self.epoch = 0
         refs = clip_refs(self.corpora)
         available = sorted({r.subject for r in refs})
@@ -96,8 +101,12 @@ class PairSampler:
         self.refs: list[ClipRef] = [r for r in refs if r.subject in keep and r.frames >= self.length]
         if not self.refs:
             raise CorpusError(f"no clip of {self.length}+ frames for the chosen subjects")
+        if any(int(n) < 1 for n in repeats):
+            raise ValueError("corpus repeats must be at least 1")
+        times = [int(repeats[r.corpus]) if r.corpus < len(repeats) else 1 for r in self.refs]
         self.windows: list[tuple[int, int]] = [(k, s) for k, r in enumerate(self.refs)
-                                               for s in range(0, r.frames - self.length + 1, hop)]
+                                               for s in range(0, r.frames - self.length + 1, hop)
+                                               for _ in range(times[k])]
         self._subject_index = {s: k for k, s in enumerate(self.subjects)}
         self._windows_of: dict[str, list[int]] = {}
         for w, (k, _) in enumerate(self.windows):
@@ -106,6 +115,7 @@ class PairSampler:
         self.alignments = AlignmentCache(self.corpora, LogMel())
         self._motion: dict[int, np.ndarray] = {}
         self._features: dict[int, np.ndarray] = {}
+        self._variants: dict[int, list[np.ndarray]] = {}
 
     # Data ---------------------------------------------------------------------------------------
     def prepare(self, progress: Callable[[str, float], None] | None = None) -> None:
@@ -114,6 +124,8 @@ class PairSampler:
         for k in range(n):
             self.motion(k)
             self.features(k)
+            if self.augment is not None:
+                self.variants(k)
             for d in self.peers.get(k, []):
                 self.alignments.maps(self.refs[k], self.refs[d])
             if progress:
@@ -141,8 +153,19 @@ class PairSampler:
             self._features[k] = corpus_features(self.corpora[r.corpus], r.id, self.featurizer)
         return self._features[k]
 
-    def _audio(self, k: int, start: int) -> np.ndarray:
-        return audio_windows(self.features(k), self.length, self.featurizer.silence, width=self.width,
+    def variants(self, k: int) -> list[np.ndarray]:
+        """The clean and augmented feature frames of clip ``k``."""
+        if k not in self._variants:
+            r = self.refs[k]
+            self._variants[k] = augmented_features(self.corpora[r.corpus], r.id, self.featurizer, self.augment)
+        return self._variants[k]
+
+    def _audio(self, k: int, start: int, rng: np.random.Generator | None = None) -> np.ndarray:
+        feats = self.features(k)
+        if self.augment is not None and rng is not None:
+            options = self.variants(k)
+            feats = options[int(rng.integers(len(options)))]
+        return audio_windows(feats, self.length, self.featurizer.silence, width=self.width,
                              first_frame=start, feature_fps=self.featurizer.fps)
 
     def _pair(self, w: int, rng: np.random.Generator) -> tuple:
@@ -164,7 +187,7 @@ class PairSampler:
             d, s_j = self.windows[int(choices[int(rng.integers(len(choices)))])]
             m_j = self.motion(d)[s_j:s_j + L]
             t_i, t_j, same = m_i, m_j, True
-        return (m_i, m_j, self._audio(k, s), self._audio(d, s_j), t_i, t_j,
+        return (m_i, m_j, self._audio(k, s, rng), self._audio(d, s_j, rng), t_i, t_j,
                 self._subject_index[self.refs[k].subject], self._subject_index[self.refs[d].subject], same)
 
     def __iter__(self) -> Iterator[PairBatch]:

@@ -92,3 +92,28 @@ def test_alignments_are_cached(small_corpus, monkeypatch) -> None:
     assert seen[-1] == 1.0 and len(fresh._features) == len(fresh.refs)
     back = fresh.alignments.maps(fresh.refs[d], fresh.refs[k])  # reversed order, read from disk
     assert np.allclose(back[0], first[1]) and np.allclose(back[1], first[0])
+
+
+def test_corpus_repeats_multiply_that_corpus_windows(small_corpus, lonely_corpus) -> None:
+    plain = PairSampler([small_corpus, lonely_corpus], LogMel(), batch_pairs=4, seed=0)
+    twice = PairSampler([small_corpus, lonely_corpus], LogMel(), batch_pairs=4, seed=0, repeats=(1, 3))
+    lonely = sum(1 for k, _ in plain.windows if plain.refs[k].corpus == 1)
+    assert lonely > 0
+    assert len(twice.windows) == len(plain.windows) + 2 * lonely
+    with pytest.raises(ValueError):
+        PairSampler([small_corpus], LogMel(), batch_pairs=4, repeats=(0,))
+
+
+def test_augmented_batches_read_degraded_features_of_the_same_clip(small_corpus) -> None:
+    from psfa.audio.augment import AugmentConfig
+
+    clean = PairSampler([small_corpus], LogMel(), batch_pairs=8, seed=5)
+    aug = PairSampler([small_corpus], LogMel(), batch_pairs=8, seed=5, augment=AugmentConfig(variants=3))
+    a, b = next(iter(clean)), next(iter(aug))
+    assert torch.equal(a.motion_i, b.motion_i)  # same windows, same motion: only the audio features differ
+    differs = (a.audio_i - b.audio_i).abs().flatten(1).amax(1) > 1e-4
+    assert differs.any() and not differs.all()  # some windows drew the clean variant, some a degraded one
+    variants = aug.variants(0)
+    assert len(variants) == 3 and all(v.shape == variants[0].shape for v in variants)
+    again = PairSampler([small_corpus], LogMel(), batch_pairs=8, seed=5, augment=AugmentConfig(variants=3))
+    assert torch.equal(next(iter(again)).audio_i, b.audio_i)  # cached on disk, deterministic
