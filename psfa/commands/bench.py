@@ -46,6 +46,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--max-seconds", type=float, default=None, help="training time cap per variant")
     q.add_argument("--featurizer", default=None,
                    help="audio features of every variant (default the preset's: logmel), e.g. logmel+phones")
+    q.add_argument("--enroll", action="store_true",
+                   help="the enroll-job protocol instead: enroll each protocol person on each --base, animate "
+                        "another clip, compare with tracking and a static face (psfa/bench/data/enroll_protocol.json)")
+    q.add_argument("--base", action="append", default=[], metavar="NAME=DIR",
+                   help="with --enroll: a base model to enroll on (repeatable; default the shipped one)")
+    q.add_argument("--persons", default=None, help="with --enroll: comma-separated protocol person names")
+    q.add_argument("--threads", type=int, default=None, help="with --enroll: torch threads while fine-tuning")
+    q.add_argument("--merge", nargs="+", type=Path, default=[], metavar="DIR",
+                   help="with --enroll: combine the results.json of runs on other bases (same persons) into --out")
+    q.add_argument("--subject-repeat", type=int, default=None, metavar="N",
+                   help="with --enroll: visit the subject's windows N times per epoch (schedule study)")
     q.set_defaults(func=run_quality)
 
     s = bsub.add_parser("speed", help="tracking, training, inference RTF, FLOPs vs peak, render, API latency")
@@ -64,7 +75,49 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.add_argument("--out", type=Path, default=None, help="output folder (default docs/benchmarks/swap)")
     w.add_argument("--work", type=Path, default=None, help="scratch folder")
     w.set_defaults(func=run_swap)
+    f = bsub.add_parser("features", help="feature probe: lip motion of unseen persons from each featurizer (ridge)")
+    f.add_argument("corpora", nargs="+", type=Path, help="corpus folders of real clips (e.g. from psfa corpus aux)")
+    f.add_argument("--featurizers", default="logmel,logmelcmn,speechemb")
+    f.add_argument("--folds", type=int, default=4)
+    f.add_argument("--train-only", nargs="+", type=Path, default=[], metavar="DIR",
+                   help="corpora added to every training fold, never tested (e.g. the synthetic corpus)")
+    f.add_argument("--out", type=Path, default=None, help="output folder (default docs/benchmarks/features)")
+    f.set_defaults(func=run_features)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_features(args: argparse.Namespace) -> int:
+    from psfa.audio.features import get_featurizer
+    from psfa.bench.probe import ProbeConfig, run_probe
+    from psfa.bench.machine import describe, markdown_header
+    from psfa.bench.report import table, write_markdown, write_results
+    from psfa.data.corpus import Corpus, CorpusError
+
+    names = tuple(n for n in args.featurizers.split(",") if n)
+    for n in names:
+        get_featurizer(n)
+    try:
+        corpora = [Corpus(c) for c in args.corpora]
+        extra = [Corpus(c) for c in args.train_only]
+    except CorpusError as exc:
+        raise UserError(str(exc)) from exc
+    if args.folds < 2:
+        raise UserError("--folds must be at least 2")
+    results = run_probe(corpora, ProbeConfig(featurizers=names, folds=args.folds), extra)
+    out = args.out or DEFAULT_OUT / "features"
+    out.mkdir(parents=True, exist_ok=True)
+    results["machine"] = describe()
+    write_results(out / "results.json", results)
+    text = table(["featurizer", "gap corr (median clip)", "gap corr at 10 dB SNR", "amplitude ratio", "lip R^2", "s"],
+                 [[n, r["gap_corr"], r["gap_corr_noisy"], r["amp_ratio"], r["lip_r2"], r["seconds"]]
+                  for n, r in results["featurizers"].items()])
+    corp = ", ".join(f"`{Path(c['path']).name}` ({c['role']}, {c['subjects']} persons, {c['minutes']} min)"
+                     for c in results["corpora"])
+    write_markdown(out / "report.md", f"# Feature probe\n\n{markdown_header(results['machine'])}\n\nCorpora: {corp}; "
+                   f"{args.folds} leave-persons-out folds, ridge regression on the 16-frame window "
+                   f"(psfa/bench/probe.py).\n\n{text}\n")
+    sys.stdout.write(text + "\n")
+    return 0
 
 
 def _default_data(args) -> Path | None:
@@ -84,7 +137,62 @@ def _default_work(size: str) -> Path:
     return Path(env) if env else get_settings().data_dir / "bench" / size
 
 
+def run_enroll_quality(args: argparse.Namespace) -> int:
+    import time
+
+    from psfa.bench.enroll_protocol import EnrollProtocolConfig, enroll_markdown, load_protocol, run_enroll_protocol
+    from psfa.bench.machine import describe
+    from psfa.bench.report import write_markdown, write_results
+    from psfa.inference.pipeline import default_base_model
+
+    out = args.out or DEFAULT_OUT / "quality-enroll"
+    if args.merge:
+        import json
+
+        from psfa.bench.enroll_protocol import merge_results
+
+        try:
+            parts = [json.loads((Path(d) / "results.json").read_text()) for d in args.merge]
+        except (OSError, ValueError) as exc:
+            raise UserError(f"cannot read a results.json to merge: {exc}") from exc
+        res = merge_results(parts)
+        res["notes"].append("merged from " + ", ".join(str(d) for d in args.merge) + " (run side by side)")
+        write_results(out / "results.json", res)
+        write_markdown(out / "report.md", enroll_markdown(res))
+        sys.stdout.write(f"wrote {out / 'results.json'} and {out / 'report.md'}\n")
+        return 0
+    data = _default_data(args)
+    if data is None:
+        raise UserError("the enroll protocol needs the shared data folder (../shared/data or --data)")
+    bases = {}
+    for spec in args.base or [f"shipped={default_base_model()}"]:
+        name, _, folder = spec.partition("=")
+        if not folder or not (Path(folder) / "meta.json").is_file():
+            raise UserError(f"--base wants NAME=DIR with a checkpoint folder, got {spec!r}")
+        bases[name] = Path(folder)
+    names = [n.strip() for n in args.persons.split(",")] if args.persons else None
+    persons, notes = load_protocol(data, names)
+    if not persons:
+        raise UserError("no protocol person has its videos in " + str(data))
+    machine = describe()
+    t0 = time.perf_counter()
+    repeat = (args.subject_repeat,) if args.subject_repeat else None
+    overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
+                                          ("corpus_repeats", repeat)) if v is not None)
+    if overrides:
+        notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))
+    res = run_enroll_protocol(bases, persons, args.work or _default_work("enroll"), out,
+                              EnrollProtocolConfig(threads=args.threads, overrides=overrides), progress=_progress_bar())
+    res.update({"machine": machine, "notes": notes, "seconds": round(time.perf_counter() - t0, 1)})
+    write_results(out / "results.json", res)
+    write_markdown(out / "report.md", enroll_markdown(res))
+    sys.stdout.write(f"wrote {out / 'results.json'} and {out / 'report.md'}\n")
+    return 0
+
+
 def run_quality(args: argparse.Namespace) -> int:
+    if args.enroll:
+        return run_enroll_quality(args)
     from psfa.bench.config import REAL_VARIANTS, check_variants, real_config, synthetic_config, with_budget
     from psfa.bench.quality import run_quality as run
     from psfa.bench.real import Person, Source, shared_data_persons
