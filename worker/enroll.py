@@ -49,6 +49,10 @@ def run_enroll(run: JobRun) -> None:
         result = pipeline.enroll(recording, work / "enroll", preset=inp.get("preset", "fast"),
                                  transcript=inp.get("transcript") or None, progress=run.progress,
                                  base_model=ctx.settings.base_model_dir, aux_corpora=tuple(ctx.settings.aux_corpora))
+    if result.metrics.get("budget_met") is False:
+        run.log(f"fine-tuning got {result.metrics.get('steps')} of {result.metrics.get('steps_planned')} planned "
+                "steps before its time cap: the style version records this (metrics.budget_met false) and is "
+                "less fitted than planned; re-enroll on a less busy worker for the full budget", "warning")
     sv_id = style_version_id(job.id)
     with run.stage("register", *REGISTER):
         ck_key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/styles/{sv_id}/checkpoint"

@@ -28,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subject-id", default="subject", help="subject id for --subject clips")
     p.add_argument("--init", type=Path, default=None,
                    help="checkpoint to fine-tune (presets that fine-tune default to the shipped base model)")
+    p.add_argument("--repeat", type=int, action="append", default=[], metavar="N",
+                   help="visit the windows of the i-th --corpus N times per epoch (repeatable, in --corpus order)")
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
     p.add_argument("--max-steps", type=int, default=None, help="override the preset's step cap")
     p.add_argument("--max-seconds", type=float, default=None, help="override the preset's time cap")
@@ -56,6 +58,10 @@ def run(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in {"epochs": args.epochs, "max_steps": args.max_steps,
                                    "max_seconds": args.max_seconds, "seed": args.seed,
                                    "featurizer": args.featurizer}.items() if v is not None}
+    if args.repeat:
+        if len(args.repeat) > len(args.corpus) or min(args.repeat) < 1:
+            raise UserError("--repeat takes one count of 1 or more per --corpus")
+        overrides["corpus_repeats"] = tuple(args.repeat)
     config = get_preset(args.preset, **overrides)
     corpora = []
     try:
@@ -74,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         corpus = Corpus.create(root, rec.topology)
         for clip in rec.to_clips(args.subject_id):
             corpus.add(clip)
-        corpora.insert(0, corpus)
+        corpora.append(corpus)
         identity = rec.identity
     if not corpora:
         raise UserError("give at least one --corpus or --subject")

@@ -84,7 +84,8 @@ def default_aux_corpus(work_dir: Path) -> Corpus | None:
 
 def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", transcript: str | None = None,
            progress: Progress | None = None, base_model: Path | str | None = None, aux_corpora=(),
-           subject_id: str = "subject", device: str = "auto", threads: int | None = None) -> EnrollResult:
+           subject_id: str = "subject", device: str = "auto", threads: int | None = None,
+           correct_av_offset: bool = True, overrides: dict | None = None) -> EnrollResult:
     """Track (if given a video) -> clips -> fine-tune the base model -> style code -> checkpoint.
 
     Args:
@@ -95,8 +96,10 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
         base_model: base checkpoint for fine-tuning presets (default :func:`default_base_model`).
         aux_corpora: extra corpora (folders or ``Corpus``) replayed with the subject.
         threads: torch threads while training (``None``: unchanged; 1 is fastest on a busy 2-core box).
+        correct_av_offset: estimate the clip's audio/video offset with the base model and shift the
+            audio when the estimate is trusted (:mod:`psfa.inference.offset`); reported in the metrics.
+        overrides: preset fields to change (benchmarks: ``{"max_steps": 500}``); the service passes none.
     """
-    from psfa.training.checkpoint import TopologyMismatchError, read_meta
     from psfa.training.loop import train
     from psfa.training.presets import get_preset
 
@@ -108,6 +111,14 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
         rec.transcript = transcript
     report = _stage(progress, "prepare", 0.3, 0.35)
     report("prepare", 0.0)
+    config = get_preset(preset, **(overrides or {}))
+    init = _base_for(config, base_model, rec.topology)
+    offset = None
+    if init is not None and correct_av_offset:
+        from psfa.inference.offset import correct_offset
+        from psfa.training.checkpoint import load_checkpoint
+
+        rec, offset = correct_offset(rec, load_checkpoint(init))
     clips = rec.to_clips(subject_id)
     if not clips:
         raise InputMediaError("the recording holds no usable speech segment", code="too-short")
@@ -116,7 +127,6 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     subject_corpus = Corpus.create(corpus_dir, rec.topology)
     for clip in clips:
         subject_corpus.add(clip)
-    config = get_preset(preset)
     corpora = [subject_corpus]
     if config.replay_aux and not config.subject_only:
         aux = [c if isinstance(c, Corpus) else Corpus(c) for c in aux_corpora]
@@ -124,16 +134,6 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
             made = default_aux_corpus(work_dir)
             aux = [made] if made is not None else []
         corpora += [c for c in aux if c.topology == rec.topology]
-    init = None
-    if config.init == "base":
-        init = Path(base_model) if base_model is not None else default_base_model()
-        if not (init / "meta.json").is_file():
-            raise UserError(f"base model {init} not found; build it with `psfa train --preset base` "
-                            "(see docs/method.md) or set PSFA_BASE_MODEL_DIR", code="no-base-model")
-        topo = read_meta(init).get("topology", {})
-        if topo.get("name") != rec.topology:
-            raise TopologyMismatchError(f"base model {init} is for topology {topo.get('name')!r}, the recording "
-                                        f"uses {rec.topology!r}")
     report("prepare", 1.0)
     out = work_dir / "model"
     result = train(config, corpora, out, init=init, subjects=[subject_id] if config.subject_only else None,
@@ -143,7 +143,13 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     style_report("style", 0.0)
     code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
     metrics.update({k: v for k, v in result.metrics.items()})
+    if not result.budget_met:
+        log.warning("enrollment of %s got %d of %d planned fine-tuning steps (time cap %s s): the style is "
+                    "less fitted than planned", subject_id, result.steps, result.planned_steps, config.max_seconds)
     metrics.update({"train_seconds": round(result.seconds, 2), "steps": result.steps,
+                    "steps_planned": result.planned_steps, "budget_met": result.budget_met,
+                    "training_stopped_by": result.stopped_by,
+                    "av_offset": offset.to_dict() if offset is not None else None,
                     "windows_per_second": round(result.windows_per_second, 2),
                     "subject_seconds": round(sum(c.seconds for c in clips), 2),
                     "enroll_seconds": round(time.perf_counter() - t0, 2)})
@@ -153,6 +159,23 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     atomic_write_json(out / "style.json", style_document(code, out, subject_id))
     style_report("style", 1.0)
     return EnrollResult(checkpoint_dir=out, style_code=code, metrics=metrics, quality=dict(rec.quality))
+
+
+def _base_for(config, base_model: Path | str | None, topology: str) -> Path | None:
+    """The base checkpoint a fine-tuning preset starts from (checked), or None for from-scratch presets."""
+    from psfa.training.checkpoint import TopologyMismatchError, read_meta
+
+    if config.init != "base":
+        return None
+    init = Path(base_model) if base_model is not None else default_base_model()
+    if not (init / "meta.json").is_file():
+        raise UserError(f"base model {init} not found; build it with `psfa train --preset base` "
+                        "(see docs/method.md) or set PSFA_BASE_MODEL_DIR", code="no-base-model")
+    topo = read_meta(init).get("topology", {})
+    if topo.get("name") != topology:
+        raise TopologyMismatchError(f"base model {init} is for topology {topo.get('name')!r}, the recording "
+                                    f"uses {topology!r}")
+    return init
 
 
 def style_document(code: list[float], checkpoint: Path | str, subject: str = "") -> dict:

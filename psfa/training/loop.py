@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, replace
@@ -16,6 +17,7 @@ from psfa.errors import UserError
 from psfa.models.joint import JointModel, build_model
 from psfa.topology import Topology, get_topology
 from psfa.training.basis import collect_frames, pca_basis
+from psfa.training.card import write_model_card
 from psfa.training.checkpoint import (check_topology, load_checkpoint, load_optimizer_state, read_meta,
                                       save_checkpoint)
 from psfa.training.device import resolve_device, torch_threads
@@ -34,6 +36,14 @@ class TrainResult:
     seconds: float
     steps: int
     windows_per_second: float
+    planned_steps: int = 0
+    """Steps the schedule asked for (epochs x batches, capped by ``max_steps``)."""
+    stopped_by: str = "schedule"
+    """``schedule`` (all planned steps ran) or ``time`` (``max_seconds`` cut the run short)."""
+
+    @property
+    def budget_met(self) -> bool:
+        return self.steps >= self.planned_steps
 
 
 def lr_factor(config: TrainConfig, epoch: int) -> float:
@@ -64,7 +74,8 @@ def make_sampler(corpora: list[Corpus], featurizer, config: TrainConfig, subject
     from psfa.data.sampler import PairSampler
 
     return PairSampler(corpora, featurizer, batch_pairs=config.batch_pairs, window=config.window,
-                       history=config.history, hop=config.hop, seed=config.seed, subjects=subjects)
+                       history=config.history, hop=config.hop, seed=config.seed, subjects=subjects,
+                       augment=config.augment, repeats=config.corpus_repeats)
 
 
 def initial_model(config: TrainConfig, corpora: list[Corpus], topology: Topology, num_subjects: int,
@@ -165,6 +176,7 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
     windows = 0
     history: list[dict[str, float]] = []
     stop = step >= total_steps
+    stopped_by = "schedule"
     epoch = start_epoch
     while not stop and epoch < config.epochs:
         for group in optimizer.param_groups:
@@ -179,8 +191,13 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
             report("train", min(1.0, step / total_steps))
             if step % 25 == 0:
                 log.info("epoch %d step %d/%d loss %.4f", epoch, step, total_steps, parts["total"])
-            if step >= total_steps or (config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds):
+            if step >= total_steps:
                 stop = True
+                break
+            if config.max_seconds is not None and time.perf_counter() - t0 > config.max_seconds:
+                stopped_by, stop = "time", True
+                log.warning("training stopped by its %.0f s time cap after %d of %d planned steps",
+                            config.max_seconds, step, total_steps)
                 break
         epoch += 1
         if not stop and epoch < config.epochs:
@@ -191,7 +208,24 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
                     {"epoch": epoch, "step": step, "done": True})
     seconds = time.perf_counter() - t0
     report("save", 1.0)
-    return TrainResult(out_dir, metrics, seconds, step, windows / max(train_seconds, 1e-9))
+    return TrainResult(out_dir, metrics, seconds, step, windows / max(train_seconds, 1e-9), total_steps, stopped_by)
+
+
+def corpus_sources(corpora: list[Corpus]) -> list[dict]:
+    """What each training corpus was made of, for the model card: ``sources.json`` rows (videos with
+    their licence, written by ``psfa corpus aux``) or the generator recorded in ``meta.json``."""
+    out = []
+    for c in corpora:
+        entry: dict = {"corpus": c.root.name, "clips": len(c), "minutes": round(c.minutes, 3)}
+        for name, key in (("sources.json", "videos"), ("meta.json", "generator")):
+            path = c.root / name
+            if path.is_file():
+                try:
+                    entry[key] = json.loads(path.read_text())
+                except (OSError, ValueError):
+                    pass
+        out.append(entry)
+    return out
 
 
 def _summary(history: list[dict[str, float]]) -> dict:
@@ -209,6 +243,7 @@ def _save(out_dir, model, config, topology, corpora, sampler, history, identity,
     metrics = _summary(history)
     meta = {
         "preset": config.name,
+        "sources": corpus_sources(corpora),
         "featurizer": config.featurizer,
         "corpus": {"paths": [str(c.root) for c in corpora], "subjects": list(sampler.subjects),
                    "minutes": round(sum(c.minutes for c in corpora), 3)},
@@ -216,8 +251,14 @@ def _save(out_dir, model, config, topology, corpora, sampler, history, identity,
         "styles": subject_styles(model, corpora, list(sampler.subjects)) if model.decomposition.has_style else {},
         "train_state": state,
     }
+    if state.get("done") and config.init == "scratch" and model.decomposition.has_style:
+        from psfa.inference.offset import model_lag_ms
+
+        meta["av_lag"] = model_lag_ms(model.eval(), sampler.featurizer, meta["styles"], corpora, topology)
+        meta["av_lag_ms"] = meta["av_lag"]["av_lag_ms"]
     meta.update(extra_meta or {})
     save_checkpoint(out_dir, model, config, topology, meta=meta, identity=identity, optimizer=optimizer,
                     train_state=state)
+    write_model_card(out_dir, read_meta(out_dir))
     model.train()
     return metrics

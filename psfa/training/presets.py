@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import asdict, dataclass, field, replace
 
+from psfa.audio.augment import AugmentConfig
 from psfa.errors import UserError
 from psfa.models.audio_encoder import AudioEncoderConfig
 from psfa.models.decoder import DecoderConfig
@@ -65,6 +66,11 @@ class TrainConfig:
     seed: int = 0
     replay_aux: bool = True
     """Fine-tuning presets: mix auxiliary (synthetic) clips into the subject's batches."""
+    augment: AugmentConfig | None = None
+    """Audio augmentation of the training clips (noise, reverb, band limits, codec, gain); None: clean."""
+    corpus_repeats: tuple[int, ...] = ()
+    """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
+    fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""
 
     @property
     def history(self) -> int:
@@ -79,6 +85,11 @@ class TrainConfig:
         d["model"] = ModelConfig.from_dict(d["model"])
         d["losses"] = LossWeights(**d["losses"])
         d["motion"] = MotionLossConfig(**d["motion"])
+        if d.get("augment") is not None:
+            aug = dict(d["augment"])
+            d["augment"] = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in aug.items()})
+        if "corpus_repeats" in d:
+            d["corpus_repeats"] = tuple(d["corpus_repeats"])
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
 
@@ -87,9 +98,14 @@ def _paper_model() -> ModelConfig:
     return ModelConfig()
 
 
+#: The base model's audio features: log-mel (40) beside the speech embedding (96); see docs/method.md.
+BASE_FEATURIZER = "logmel+speechemb"
+BASE_FEATURE_DIM = 40 + 96
+
+
 def _base_model() -> ModelConfig:
     """The base / fast network: the paper's, with a 256-wide transformer feed-forward (3.5x faster)."""
-    return ModelConfig(audio=AudioEncoderConfig(d_ff=256))
+    return ModelConfig(audio=AudioEncoderConfig(d_ff=256, feature_dim=BASE_FEATURE_DIM))
 
 
 def _tiny_model() -> ModelConfig:
@@ -142,9 +158,12 @@ def _presets() -> dict[str, TrainConfig]:
     paper = TrainConfig(name="paper", model=_paper_model())
     out = {
         "paper": paper,
-        "base": TrainConfig(name="base", model=_base_model(), epochs=6, lr=3e-4, decay_after=4, batch_pairs=8),
+        "base": TrainConfig(name="base", model=_base_model(), featurizer=BASE_FEATURIZER, epochs=6, lr=3e-4,
+                            decay_after=4, batch_pairs=8, augment=AugmentConfig()),
+        # the subject's corpus comes first in enroll and is visited 3x as often as the replayed clips; the
+        # step budget is the plan and the time cap only a safety net (docs/method.md, "Enrollment budget")
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
-                            batch_pairs=8, max_steps=250, max_seconds=270.0),
+                            batch_pairs=8, max_steps=300, max_seconds=900.0, corpus_repeats=(3,)),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
                             pca_frames=2000, replay_aux=False),
     }

@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 from psfa.settings import Settings
 from service.app import create_app
 from service.auth import create_key, create_tenant
-from service.registry.models import Job, Subject
+from service.registry.models import Job, StyleVersion, Subject
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +30,10 @@ def site(tmp_path_factory):
                       error={"code": "no-face", "detail": "no face here", "type": "x", "title": "No face"}))
             s.add(Job(id=f"job_{t}2", tenant_id=f"ten_{t}", kind="enroll", subject_id=f"sub_{t}", status="succeeded",
                       queue="train", input={"subject_id": f"sub_{t}"}))
+        s.flush()
+        s.add(StyleVersion(id="sty_a1", tenant_id="ten_a", subject_id="sub_a", version=1, code=[0.0], preset="fast",
+                           checkpoint_key="k", job_id="job_a2",
+                           metrics={"steps": 35, "steps_planned": 400, "budget_met": False}))
     yield app, keys
     reg.dispose()
 
@@ -70,6 +74,15 @@ def test_pages_need_a_session_and_the_right_key(site) -> None:
         r = c.post("/admin/logout", data={"csrf_token": _csrf(c, "/admin")}, follow_redirects=False)
         assert r.status_code == 303
         assert c.get("/admin", follow_redirects=False).status_code == 303
+
+
+def test_a_cut_fine_tuning_is_shown_on_the_subject_page(site) -> None:
+    app, keys = site
+    with TestClient(app) as c:
+        assert _login(c, "admin", keys["admin"]).status_code == 303
+        page = c.get("/admin/subjects/sub_a").text
+        assert "Fine-tuning stopped at 35 of 400 planned steps" in page
+        assert "Fine-tuning stopped" not in c.get("/admin/subjects/sub_b").text
 
 
 def test_job_filters(site) -> None:
