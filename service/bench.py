@@ -3,8 +3,10 @@
 1. ``GET /v1/jobs/{id}``: throughput and latency against a real uvicorn process (keep-alive clients in
    threads on the same machine, so the client shares the CPU with the server).
 2. Peak resident memory of the API process while a 100 MB file is uploaded (streamed by the client).
-3. ``POST /v1/animations`` with 10 s of audio -> finished NPZ, warm worker, ``Prefer: wait``.
-4. Upload of a 60 s video -> usable style with the ``fast`` preset (needs the base model).
+3. ``POST /v1/animations`` with 10 s of audio -> finished NPZ, warm worker, ``Prefer: wait`` (on a
+   ``tiny`` subject, whose features are log-mel).
+4. Upload of a 60 s video -> usable style with the ``fast`` preset (needs the base model), then 3. again
+   on that subject: the default featurizer of the shipped base (``animate_10s_fast``).
 """
 
 from __future__ import annotations
@@ -278,6 +280,8 @@ def run(out_dir: Path, quick: bool) -> dict:
                     results["enroll_fast_60s_video"] = {"status": job["status"], "seconds": round(secs, 1),
                                                         "error": job["error"],
                                                         "metrics": (job["output"] or {}).get("metrics")}
+                    if job["status"] == "succeeded":  # the shipped base's featurizer (the tiny preset's is logmel)
+                        results["animate_10s_fast"] = bench_animate(stack, job["subject_id"], root, 7)
             finally:
                 stack.stop()
         else:

@@ -154,3 +154,66 @@ def nearest_style_accuracy(codes: np.ndarray, labels: list[str], references: dic
     d = np.linalg.norm(np.asarray(codes, np.float32)[:, None] - refs[None], axis=-1)
     guess = [names[i] for i in d.argmin(axis=1)]
     return float(np.mean([g == y for g, y in zip(guess, labels)]))
+
+
+# What a user sees --------------------------------------------------------------------------------
+def _pearson(a: np.ndarray, b: np.ndarray) -> float:
+    if len(a) < 3 or float(np.std(a)) < 1e-9 or float(np.std(b)) < 1e-9:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def lagged_correlation(gt: np.ndarray, pred: np.ndarray, max_lag: int = 5) -> tuple[float, int]:
+    """Best Pearson correlation of ``pred`` shifted by -max_lag..max_lag frames against ``gt``, and the lag.
+
+    A positive lag means the prediction runs ahead of (is earlier than) the tracked motion by that many
+    frames, a negative one that it comes late.
+    """
+    best, best_lag = float("-inf"), 0
+    for lag in range(-max_lag, max_lag + 1):
+        a, b = (gt[lag:], pred[: len(pred) - lag]) if lag >= 0 else (gt[:lag], pred[-lag:])
+        c = _pearson(np.asarray(a), np.asarray(b))
+        if np.isfinite(c) and c > best:
+            best, best_lag = c, lag
+    return (best if np.isfinite(best) else float("nan")), best_lag
+
+
+@dataclass
+class MotionScores:
+    """A prediction against tracked motion, next to a face that does not move (all-zero displacements).
+
+    ``ratio_l`` = AVD-L / static AVD-L (1 = no better than not moving); ``gap_corr`` correlates the
+    inner-lip gaps; ``amp_ratio`` = std of the predicted gap / std of the tracked gap (1 = as lively
+    as the person, well below 1 = mumbling).
+    """
+
+    avd_l: float
+    avd_f: float
+    static_l: float
+    static_f: float
+    ratio_l: float
+    ratio_f: float
+    gap_corr: float
+    gap_corr_best: float
+    best_lag: int
+    amp_ratio: float
+    frames: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def motion_scores(pred: np.ndarray, gt: np.ndarray, identity: np.ndarray, topology: Topology,
+                  keep: np.ndarray | None = None) -> MotionScores:
+    """Score ``pred`` against ``gt`` (both ``(T, N, 3)`` mm) on the frames in ``keep`` (default all)."""
+    p, g = _common(pred, gt)
+    keep = np.ones(len(g), bool) if keep is None else np.asarray(keep[: len(g)], bool)
+    lips, face = topology.regions["lips"], topology.regions["face"]
+    err = np.linalg.norm(p[keep] - g[keep], axis=-1)
+    still = np.linalg.norm(g[keep], axis=-1)
+    gp, gg = lip_gap(p, identity, topology)[keep], lip_gap(g, identity, topology)[keep]
+    best, lag = lagged_correlation(gg, gp)
+    s_l, s_f = float(still[:, lips].mean()), float(still[:, face].mean())
+    a_l, a_f = float(err[:, lips].mean()), float(err[:, face].mean())
+    return MotionScores(a_l, a_f, s_l, s_f, a_l / max(s_l, 1e-9), a_f / max(s_f, 1e-9), _pearson(gg, gp), best,
+                        lag, float(gp.std() / max(float(gg.std()), 1e-9)), int(keep.sum()))

@@ -1,0 +1,327 @@
+"""Quality as a user meets it: the enroll job on one video, animation of another, next to a still face.
+
+For every base model given (today's shipped one and a candidate, say) and every person of the
+protocol (``psfa/bench/data/enroll_protocol.json``: same-session, cross-session, cross-take and
+non-English persons, none of them in a shipped corpus), this runs exactly what the service runs:
+``psfa.inference.pipeline.enroll`` with the ``fast`` preset on the training video (fine-tuning the base
+with the service's auxiliary corpora), then the validation clip's audio through the enrolled model in
+the person's own style, and scores it against the tracking of the validation clip:
+
+- AVD-L / AVD-F and their ratio to a static neutral face (all-zero displacements);
+- inner-lip gap correlation (and the best within +-5 frames, for the clip's own audio/video offset),
+  amplitude ratio (std of the predicted gap / std of the tracked gap);
+- bilabial closure recall and false closures (/p b m/ from forced alignment of the transcript);
+- own-style gain: AVD-L with the other persons' enrolled models and styles over the own one, minus 1;
+- the same audio with white noise at ``noise_snr_db`` (AVD-L change against clean).
+
+Every base runs the same persons with the same code in one process, so figures compare as ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from psfa.bench import metrics as M
+from psfa.bench.real import Source, load_source
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str, float], None]
+PROTOCOL = Path(__file__).with_name("data") / "enroll_protocol.json"
+
+
+@dataclass(frozen=True)
+class ProtocolPerson:
+    name: str
+    train: tuple[Source, ...]
+    val: tuple[Source, ...]
+    kind: str
+    note: str = ""
+    language: str = "en"
+
+    @property
+    def subject_id(self) -> str:
+        return "".join(c if c.isalnum() else "_" for c in self.name).strip("_").lower()
+
+
+@dataclass(frozen=True)
+class EnrollProtocolConfig:
+    noise_snr_db: float = 10.0
+    render_seconds: float = 8.0
+    render_size: int = 256
+    threads: int | None = None
+    preset: str = "fast"
+    """The enroll job's preset (``fast`` in the service; ``tiny`` in tests)."""
+    overrides: tuple[tuple[str, object], ...] = ()
+    """Preset fields changed for a schedule study (e.g. ``(("max_steps", 500),)``); none = the service."""
+
+
+def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = PROTOCOL
+                  ) -> tuple[list[ProtocolPerson], list[str]]:
+    """The protocol's persons whose videos exist under ``data_dir``; notes for those skipped."""
+    spec = json.loads(Path(path).read_text())
+    persons, notes = [], []
+    for p in spec["persons"]:
+        if names and p["name"] not in names:
+            continue
+        train = tuple(Source.parse(str(Path(data_dir) / t)) for t in p["train"])
+        val = tuple(Source.parse(str(Path(data_dir) / v)) for v in p["val"])
+        missing = [s.path.name for s in train + val if not s.path.is_file()]
+        if missing:
+            notes.append(f"{p['name']}: skipped, {', '.join(missing)} not found under {data_dir}")
+            continue
+        persons.append(ProtocolPerson(p["name"], train, val, p["kind"], p.get("note", ""), p.get("language", "en")))
+    if names:
+        unknown = sorted(set(names) - {p["name"] for p in spec["persons"]})
+        if unknown:
+            from psfa.errors import UserError
+
+            raise UserError(f"no such protocol person: {', '.join(unknown)}")
+    return persons, notes
+
+
+@dataclass
+class _Validation:
+    rec: object
+    spans: list[tuple[int, int]]
+    gt_gap: np.ndarray
+    keep: np.ndarray
+
+
+def _validation(person: ProtocolPerson, cache: Path, topology) -> list[_Validation]:
+    from psfa.bench.bilabial import align_phones, bilabial_segments
+
+    out = []
+    for src in person.val:
+        rec = load_source(src, cache)
+        phones = align_phones(rec.audio, rec.transcript) if rec.transcript else []
+        spans = [p.frames(rec.fps, rec.num_frames) for p in bilabial_segments(phones)]
+        out.append(_Validation(rec, spans, M.lip_gap(rec.displacements, rec.identity, topology), rec.confidence > 0))
+    return out
+
+
+def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
+    from psfa.inference.generate import audio_to_windows, generate
+
+    windows, t = audio_to_windows(audio, feat)
+    t = min(t, frames)
+    pred = generate(ck.model, windows[:t], style, feat.silence, precision="fp32")
+    if len(pred) < frames:  # audio a frame shorter than the video: hold the last pose
+        pred = np.concatenate([pred, np.repeat(pred[-1:], frames - len(pred), 0)])
+    return pred
+
+
+def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
+    from psfa.bench.real import concat_recordings
+    from psfa.inference.pipeline import enroll
+    from psfa.settings import get_settings
+    from psfa.training.checkpoint import load_checkpoint
+
+    rec = concat_recordings([load_source(s, cache) for s in person.train])
+    t0 = time.perf_counter()
+    res = enroll(rec, work, preset=cfg.preset, base_model=base, aux_corpora=tuple(get_settings().aux_corpora),
+                 subject_id=person.subject_id, threads=cfg.threads, overrides=dict(cfg.overrides))
+    info = {k: res.metrics.get(k) for k in ("steps", "steps_planned", "train_seconds", "windows_per_second",
+                                            "subject_seconds", "budget_met", "av_offset")}
+    info["enroll_seconds"] = round(time.perf_counter() - t0, 1)
+    return load_checkpoint(res.checkpoint_dir), np.asarray(res.style_code, np.float32), info
+
+
+def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float | None, rng) -> tuple[dict, list]:
+    """Pooled scores of one model + style over the validation clips (and the predictions)."""
+    from psfa.audio.augment import add_noise
+
+    per, preds = [], []
+    for v in vals:
+        audio = v.rec.audio if noise is None else add_noise(v.rec.audio, noise, rng, "white")
+        pred = _predict(ck, feat, style, audio, v.rec.num_frames)
+        preds.append(pred)
+        per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep), pred))
+    frames = sum(s.frames for s, _ in per)
+    pooled = {k: float(sum(getattr(s, k) * s.frames for s, _ in per) / max(frames, 1))
+              for k in ("avd_l", "avd_f", "static_l", "static_f", "gap_corr", "gap_corr_best", "amp_ratio")}
+    pooled["ratio_l"] = pooled["avd_l"] / max(pooled["static_l"], 1e-9)
+    pooled["ratio_f"] = pooled["avd_f"] / max(pooled["static_f"], 1e-9)
+    pooled["best_lag"] = per[0][0].best_lag if per else 0
+    pooled["frames"] = frames
+    return pooled, preds
+
+
+def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], work_dir: Path, out_dir: Path,
+                        cfg: EnrollProtocolConfig = EnrollProtocolConfig(), progress: Progress | None = None) -> dict:
+    """Enroll every person on every base, score (see the module docstring); returns the results dict."""
+    from psfa.audio.features import get_featurizer
+    from psfa.topology import get_topology
+
+    report = progress or (lambda stage, fraction: None)
+    cache = Path(work_dir) / "recordings"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results: dict = {"config": asdict(cfg), "bases": {k: str(v) for k, v in bases.items()}, "persons": [],
+                     "by_base": {}}
+    topology = None
+    vals: dict[str, list[_Validation]] = {}
+    enrolled: dict[str, dict[str, tuple]] = {}
+    total = len(bases) * len(persons)
+    step = 0
+    for bname, base in bases.items():
+        enrolled[bname] = {}
+        for person in persons:
+            report(f"{bname}: enroll {person.name}", step / max(total, 1))
+            step += 1
+            ck, style, info = _enroll(person, base, Path(work_dir) / bname / person.subject_id, cache, cfg)
+            topology = topology or ck.topology
+            if person.subject_id not in vals:
+                vals[person.subject_id] = _validation(person, cache, topology)
+            enrolled[bname][person.subject_id] = (ck, style, info)
+    rng = np.random.default_rng(0)
+    for person in persons:
+        v = vals[person.subject_id]
+        entry = {"name": person.name, "subject": person.subject_id, "kind": person.kind, "note": person.note,
+                 "language": person.language, "train": [s.label for s in person.train],
+                 "val": [s.label for s in person.val], "val_seconds": round(sum(x.rec.seconds for x in v), 2),
+                 "bilabial_segments": sum(len(x.spans) for x in v), "bases": {}}
+        curves = {}
+        for bname in bases:
+            ck, style, info = enrolled[bname][person.subject_id]
+            feat = get_featurizer(ck.featurizer)
+            clean, preds = _score_all(ck, feat, style, v, topology, None, rng)
+            noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng)
+            thr = M.closure_threshold([x.gt_gap for x in v], [x.spans for x in v])
+            closure = M.closure_metrics([M.lip_gap(p, x.rec.identity, topology) for p, x in zip(preds, v)],
+                                        [x.gt_gap for x in v], [x.spans for x in v], thr.threshold_mm)
+            others = {}
+            for q, (ck_q, style_q, _) in enrolled[bname].items():
+                if q != person.subject_id:
+                    others[q] = _score_all(ck_q, get_featurizer(ck_q.featurizer), style_q, v, topology, None, rng)[0]["avd_l"]
+            other_mean = float(np.mean(list(others.values()))) if others else float("nan")
+            entry["bases"][bname] = {
+                "enroll": info, "featurizer": ck.featurizer, "clean": clean, "noisy": noisy,
+                "noisy_avd_l_change": noisy["avd_l"] / max(clean["avd_l"], 1e-9) - 1.0,
+                "closure": closure.to_dict(), "closure_threshold": thr.to_dict(),
+                "other_styles_avd_l": others, "own_style_gain": other_mean / max(clean["avd_l"], 1e-9) - 1.0,
+            }
+            curves[bname] = preds[0]
+            log.info("%s on %s: AVD-L %.3f (%.2fx static), gap corr %.2f, amp %.2f, own-style gain %.1f%%",
+                     person.name, bname, clean["avd_l"], clean["ratio_l"], clean["gap_corr"], clean["amp_ratio"],
+                     100 * entry["bases"][bname]["own_style_gain"])
+        entry["files"] = _plots(person, v[0], curves, topology, out_dir, cfg)
+        results["persons"].append(entry)
+    for bname in bases:
+        rows = [p["bases"][bname] for p in results["persons"]]
+        results["by_base"][bname] = {
+            k: float(np.mean([r["clean"][k] for r in rows])) for k in ("ratio_l", "gap_corr", "gap_corr_best", "amp_ratio")}
+        results["by_base"][bname]["own_style_gain"] = float(np.mean([r["own_style_gain"] for r in rows]))
+        results["by_base"][bname]["closure_recall"] = float(np.nanmean([r["closure"]["recall"] for r in rows]))
+        results["by_base"][bname]["false_closures"] = float(np.nanmean([r["closure"]["false_closure_rate"] for r in rows]))
+        results["by_base"][bname]["noisy_avd_l_change"] = float(np.mean([r["noisy_avd_l_change"] for r in rows]))
+    return results
+
+
+def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarray], topology, out_dir: Path,
+           cfg: EnrollProtocolConfig) -> dict:
+    from psfa.bench import plots
+
+    files = {}
+    n = min(len(val.gt_gap), int(15 * 25))
+    gaps = {b: M.lip_gap(p, val.rec.identity, topology)[:n].tolist() for b, p in curves.items()}
+    files["lip_gap"] = plots.lip_gap_curves(val.gt_gap[:n].tolist(), gaps, [s for s in val.spans if s[0] < n],
+                                            out_dir / f"enroll_{person.subject_id}_lip_gap.png",
+                                            f"{person.name}: inner-lip gap, validation ({person.kind})").name
+    last = list(curves)[-1]
+    try:
+        from psfa.export.animation import Animation
+        from psfa.render import render_mp4
+
+        k = min(len(curves[last]), int(cfg.render_seconds * 25))
+        rec = val.rec
+        anim = Animation(displacements=curves[last][:k].astype(np.float32), identity=rec.identity,
+                         triangles=topology.triangles, fps=25.0, topology=topology.name,
+                         audio=rec.audio[: int(k * rec.sample_rate / rec.fps)], sample_rate=rec.sample_rate)
+        path = out_dir / f"enroll_{person.subject_id}_{last}_side_by_side.mp4"
+        render_mp4(anim, path, mode="side_by_side", size=cfg.render_size, ground_truth=rec.displacements[:k])
+        files["video"] = path.name
+    except Exception as exc:  # rendering needs EGL; the numbers do not
+        log.warning("side-by-side video not rendered: %s", exc)
+    return files
+
+
+def enroll_markdown(results: dict) -> str:
+    """The report: one table per base, the targets of the quality issue beside each column."""
+    from psfa.bench.machine import markdown_header
+    from psfa.bench.report import table
+
+    lines = ["# Quality through the enroll job (cross-session, leave-person-out)", "",
+             markdown_header(results["machine"]), "",
+             f"Run: {results['seconds']:.0f} s; bases: " + ", ".join(f"`{k}` = {v}" for k, v in results["bases"].items()),
+             "", "Every person is outside the base models' training corpora. `ratio` = AVD-L / AVD-L of a static "
+             "neutral face (lower is better, 1 = no better than not moving); `corr` = inner-lip gap correlation "
+             "(best within +-5 frames in brackets); `amp` = std of predicted / tracked gap; closures on /p b m/ "
+             "from forced alignment; `own` = AVD-L gain of the person's own enrolled model and style over the other "
+             "persons'; `10 dB` = AVD-L change with white noise at 10 dB SNR; `A/V offset` = the training clip's "
+             "audio delay estimated by the enroll job (applied when trusted).", ""]
+    for note in results.get("notes", []):
+        lines.append(f"- {note}")
+    for bname in results["bases"]:
+        lines += ["", f"## Base `{bname}`", ""]
+        rows = []
+        for p in results["persons"]:
+            b = p["bases"][bname]
+            c = b["clean"]
+            off = b["enroll"].get("av_offset") or {}
+            offset = (f"{off['delay_ms']:+.0f}" + (" applied" if off.get("applied") else "")) if off else "-"
+            rows.append([p["name"], p["kind"], b["enroll"].get("steps"), offset, c["avd_l"], c["static_l"], c["ratio_l"],
+                         f"{c['gap_corr']:.2f} ({c['gap_corr_best']:.2f})", c["amp_ratio"], b["closure"]["recall"],
+                         b["closure"]["false_closure_rate"], f"{100 * b['own_style_gain']:.1f}%",
+                         f"{100 * b['noisy_avd_l_change']:+.1f}%"])
+        lines.append(table(["person", "validation", "steps", "A/V offset ms", "AVD-L mm", "static mm", "ratio", "corr", "amp",
+                            "closure recall", "false closures", "own", "10 dB"], rows))
+        s = results["by_base"][bname]
+        lines += ["", f"Mean over persons: ratio {s['ratio_l']:.3f} (target <= 0.75), corr {s['gap_corr']:.2f} "
+                  f"(best-lag {s['gap_corr_best']:.2f}; target >= 0.6), amp {s['amp_ratio']:.2f} (target 0.7-1.3), "
+                  f"closure recall {s['closure_recall']:.2f} (>= 0.8), false closures {s['false_closures']:.2f} "
+                  f"(<= 0.1), own-style gain {100 * s['own_style_gain']:.1f}% (>= 3%), 10 dB "
+                  f"{100 * s['noisy_avd_l_change']:+.1f}% (within 10%)."]
+    if len(results["bases"]) > 1:
+        names = list(results["bases"])
+        ref, new = names[0], names[-1]
+        rows = [[p["name"]] + [p["bases"][new]["clean"][k] / max(p["bases"][ref]["clean"][k], 1e-9)
+                               for k in ("avd_l", "ratio_l", "amp_ratio")] for p in results["persons"]]
+        lines += ["", f"## `{new}` against `{ref}` (ratios, same run)", "",
+                  table(["person", "AVD-L", "static ratio", "amplitude"], rows)]
+    files = [f for p in results["persons"] for f in p.get("files", {}).values()]
+    lines += ["", "Files: " + ", ".join(f"`{f}`" for f in files) + " (side-by-side MP4s carry the clips' audio "
+              "and are not committed)."]
+    return "\n".join(lines) + "\n"
+
+
+def merge_results(parts: list[dict]) -> dict:
+    """One results dict from runs of the same persons on different bases (e.g. one process per base,
+    side by side on one machine). Persons must match; bases must not repeat."""
+    from psfa.errors import UserError
+
+    out = {k: v for k, v in parts[0].items() if k not in ("bases", "by_base", "persons")}
+    out.update({"bases": {}, "by_base": {}, "persons": [dict(p, bases={}, files=dict(p.get("files", {})))
+                                                      for p in parts[0]["persons"]]})
+    names = [p["subject"] for p in parts[0]["persons"]]
+    for part in parts:
+        if [p["subject"] for p in part["persons"]] != names:
+            raise UserError("the runs to merge do not cover the same persons in the same order")
+        clash = set(part["bases"]) & set(out["bases"])
+        if clash:
+            raise UserError(f"base names repeat across the runs: {', '.join(sorted(clash))}")
+        out["bases"].update(part["bases"])
+        out["by_base"].update(part["by_base"])
+        for mine, theirs in zip(out["persons"], part["persons"]):
+            mine["bases"].update(theirs["bases"])
+            mine["files"].update({f"{k}_{next(iter(part['bases']))}": v for k, v in theirs.get("files", {}).items()})
+    out["seconds"] = max(p.get("seconds", 0.0) for p in parts)
+    out["notes"] = list(dict.fromkeys(n for p in parts for n in p.get("notes", [])))
+    out["machine"] = parts[0]["machine"]
+    return out

@@ -1,0 +1,106 @@
+"""The enroll-job protocol: enroll, animate another clip, score against tracking and a static face."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from psfa.bench import metrics as M
+from psfa.bench.enroll_protocol import EnrollProtocolConfig, enroll_markdown, load_protocol, run_enroll_protocol
+
+
+def test_motion_scores_against_a_static_face():
+    from psfa.topology import get_topology
+
+    topo = get_topology("mediapipe468")
+    rng = np.random.default_rng(0)
+    t = np.arange(200)
+    gt = np.zeros((200, 468, 3), np.float32)
+    gt[:, 14, 1] = -3.0 * (1 + np.sin(t / 3.0))  # lower inner lip opens and closes
+    gt[:, topo.regions["lips"], 2] += rng.normal(0, 0.1, (200, len(topo.regions["lips"])))
+    same = M.motion_scores(gt, gt, topo.template, topo)
+    assert same.avd_l == 0 and same.ratio_l == 0 and same.gap_corr == pytest.approx(1.0) and same.amp_ratio == pytest.approx(1.0)
+    still = M.motion_scores(np.zeros_like(gt), gt, topo.template, topo)
+    assert still.ratio_l == pytest.approx(1.0) and still.amp_ratio < 1e-6
+    half = M.motion_scores(0.5 * gt, gt, topo.template, topo)
+    assert half.amp_ratio == pytest.approx(0.5, abs=0.01) and 0.4 < half.ratio_l < 0.6
+    late = np.roll(gt, 3, axis=0)
+    scored = M.motion_scores(late, gt, topo.template, topo)
+    assert scored.best_lag == -3 and scored.gap_corr_best > scored.gap_corr  # the prediction comes 3 frames late
+
+
+def test_the_protocol_file_names_real_clips(shared_data):
+    persons, notes = load_protocol(shared_data)
+    assert not notes, notes
+    kinds = {p.kind for p in persons}
+    assert {"same-session", "cross-session", "cross-take"} <= kinds
+    assert any(p.language != "en" for p in persons)
+    for p in persons:  # validation never overlaps training
+        for t in p.train:
+            for v in p.val:
+                assert t.path != v.path or (t.end_s is not None and v.start_s >= t.end_s)
+
+
+@pytest.mark.shared_data
+@pytest.mark.slow
+def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
+    spec = {"persons": [
+        {"name": "Grid A", "train": ["videos/v_grid_bbaf2n.mpg"], "val": ["videos/v_grid_bbaf2n.mpg"], "kind": "same-clip"},
+        {"name": "Grid B", "train": ["videos/v_grid_lwbsza.mpg"], "val": ["videos/v_grid_lwbsza.mpg"], "kind": "same-clip"}]}
+    path = tmp_path / "protocol.json"
+    path.write_text(json.dumps(spec))
+    persons, _ = load_protocol(shared_data, path=path)
+    from psfa.inference.pipeline import default_base_model
+
+    res = run_enroll_protocol({"shipped": default_base_model()}, persons, tmp_path / "work", tmp_path / "out",
+                              EnrollProtocolConfig(preset="tiny", render_seconds=1.0, render_size=96))
+    assert [p["name"] for p in res["persons"]] == ["Grid A", "Grid B"]
+    for p in res["persons"]:
+        b = p["bases"]["shipped"]
+        assert b["clean"]["static_l"] > 0 and np.isfinite(b["clean"]["ratio_l"])
+        assert set(b["other_styles_avd_l"]) == {q["subject"] for q in res["persons"]} - {p["subject"]}
+        assert np.isfinite(b["own_style_gain"]) and np.isfinite(b["noisy_avd_l_change"])
+        assert (tmp_path / "out" / p["files"]["lip_gap"]).is_file()
+    res.update({"machine": {"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1,
+                            "load_average_1m": 0.0}, "seconds": 1.0})
+    text = enroll_markdown(res)
+    assert "Grid A" in text and "static" in text
+
+
+def _fake_run(base: str, persons=("a", "b")) -> dict:
+    clean = {"avd_l": 1.0, "static_l": 2.0, "ratio_l": 0.5, "gap_corr": 0.5, "gap_corr_best": 0.6, "amp_ratio": 0.8}
+    entry = {"enroll": {"steps": 3}, "clean": clean, "closure": {"recall": 0.5, "false_closure_rate": 0.1},
+             "own_style_gain": 0.05, "noisy_avd_l_change": 0.02}
+    return {"bases": {base: f"/x/{base}"}, "by_base": {base: {"ratio_l": 0.5, "gap_corr": 0.5, "gap_corr_best": 0.6,
+                                                                 "amp_ratio": 0.8, "own_style_gain": 0.05,
+                                                                 "closure_recall": 0.5, "false_closures": 0.1,
+                                                                 "noisy_avd_l_change": 0.02}},
+            "persons": [{"name": p, "subject": p, "kind": "k", "bases": {base: entry}, "files": {"lip_gap": f"{p}.png"}}
+                        for p in persons],
+            "machine": {"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1, "load_average_1m": 0.0},
+            "seconds": 5.0, "notes": []}
+
+
+def test_runs_on_two_bases_merge_into_one_comparison(tmp_path, capsys):
+    from psfa.bench.enroll_protocol import merge_results
+    from psfa.cli import main
+    from psfa.errors import UserError
+
+    merged = merge_results([_fake_run("today"), _fake_run("new")])
+    assert list(merged["bases"]) == ["today", "new"]
+    assert set(merged["persons"][0]["bases"]) == {"today", "new"}
+    assert "against `today`" in enroll_markdown(merged)
+    with pytest.raises(UserError, match="same persons"):
+        merge_results([_fake_run("today"), _fake_run("new", persons=("a",))])
+    with pytest.raises(UserError, match="repeat"):
+        merge_results([_fake_run("today"), _fake_run("today")])
+    for name in ("today", "new"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(_fake_run(name)))
+    out = tmp_path / "both"
+    assert main(["bench", "quality", "--enroll", "--merge", str(tmp_path / "today"), str(tmp_path / "new"),
+                 "--out", str(out)]) == 0
+    assert json.loads((out / "results.json").read_text())["bases"] == {"today": "/x/today", "new": "/x/new"}
+    assert main(["bench", "quality", "--enroll", "--merge", str(tmp_path / "nothing"), "--out", str(out)]) == 2
