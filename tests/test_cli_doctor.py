@@ -15,7 +15,8 @@ def test_version() -> None:
 
 def test_doctor_reports_every_check(settings_env) -> None:
     out = subprocess.run([sys.executable, "-m", "psfa.cli", "doctor"], capture_output=True, text=True, timeout=300)
-    for name in ("python", "torch", "mediapipe", "egl render", "ffmpeg", "espeak-ng", "broker", "database"):
+    for name in ("python", "torch", "mediapipe", "speech embedding", "egl render", "ffmpeg", "espeak-ng", "broker",
+                 "database"):
         assert name in out.stdout, out.stdout
     assert out.returncode == 0, out.stdout  # this machine has everything installed by `make test`
 
