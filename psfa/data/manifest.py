@@ -34,6 +34,8 @@ class ManifestRow:
     license: str
     description: str
     seconds: float
+    source: str = ""
+    """Where the clip came from (``source_repo`` and ``path_in_repo``): the attribution a licence asks for."""
 
 
 def _person(row: dict, stems: dict[str, str]) -> str:
@@ -69,8 +71,9 @@ def read_manifest(path: Path | str) -> list[ManifestRow]:
     for r in raw:
         if r["use"] not in USES:
             raise UserError(f"{path}: row {r['local_name']} has use {r['use']!r}; expected one of {USES}")
+        source = " ".join(x for x in (r.get("source_repo", ""), r.get("path_in_repo", "")) if x)
         rows.append(ManifestRow(path.parent / r["local_name"], _person(r, stems), r["use"], r.get("license", ""),
-                                r.get("description", ""), float(r.get("duration_s") or 0.0)))
+                                r.get("description", ""), float(r.get("duration_s") or 0.0), source))
     return rows
 
 

@@ -89,7 +89,7 @@ def add_manifest_rows(corpus_dir: Path | str, rows: Sequence["ManifestRow"],
                 progress(stage, (i + fraction) / len(todo))
 
         entry = {"video": row.path.name, "person": row.person, "use": row.use, "license": row.license,
-                 "description": row.description}
+                 "description": row.description, "source": row.source}
         try:
             added += add_videos(corpus_dir, [row.path], progress=step, subject=row.person,
                                 max_clip_seconds=max_clip_seconds)

@@ -24,10 +24,11 @@ def model_card(meta: dict) -> str:
         lines.append("")
         videos = [v for v in src.get("videos", []) if not v.get("skipped")]
         if videos:
-            lines += ["| video | person | licence | use |", "|---|---|---|---|"]
+            lines += ["| video | person | description | source | licence | use |", "|---|---|---|---|---|---|"]
             for v in videos:
                 uses.add(v.get("use"))
-                lines.append(f"| {v.get('video')} | {v.get('person')} | {v.get('license')} | {v.get('use')} |")
+                lines.append(f"| {v.get('video')} | {v.get('person')} | {v.get('description', '')} | {v.get('source', '')} "
+                             f"| {v.get('license')} | {v.get('use')} |")
         elif src.get("generator"):
             gen = src["generator"]
             cfg = gen.get("config", {})

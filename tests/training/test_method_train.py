@@ -95,4 +95,4 @@ def test_the_model_card_says_whether_it_may_ship(synth_corpus, tmp_path):
         {"video": "a.mp4", "person": "a", "license": "research", "use": "measure-only"},
         {"video": "b.mp4", "person": "b", "license": "x", "use": "measure-only", "skipped": "too short"}]})
     card = model_card(meta)
-    assert "| a.mp4 | a | research | measure-only |" in card and "b.mp4" not in card and "No:" in card
+    assert "| a.mp4 | a |  |  | research | measure-only |" in card and "b.mp4" not in card and "No:" in card
