@@ -57,6 +57,11 @@ class EnrollProtocolConfig:
     render_seconds: float = 8.0
     render_size: int = 256
     threads: int | None = None
+    reuse_enrolled: bool = False
+    """Score the enrolled models an earlier run left in the work folder instead of enrolling again."""
+    offset_reference: str | None = "shipped"
+    """Model that estimates the validation clips' own A/V offsets: ``shipped`` (the shipped base), a
+    checkpoint folder, or None (no correction)."""
     preset: str = "fast"
     """The enroll job's preset (``fast`` in the service; ``tiny`` in tests)."""
     overrides: tuple[tuple[str, object], ...] = ()
@@ -90,20 +95,29 @@ def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = P
 @dataclass
 class _Validation:
     rec: object
+    audio: np.ndarray
+    """The clip's audio with its own A/V offset corrected (when the estimate is trusted)."""
+    offset: dict
     spans: list[tuple[int, int]]
     gt_gap: np.ndarray
     keep: np.ndarray
 
 
-def _validation(person: ProtocolPerson, cache: Path, topology) -> list[_Validation]:
+def _validation(person: ProtocolPerson, cache: Path, topology, reference) -> list[_Validation]:
+    """Validation clips with bilabial spans; each clip's own A/V offset is estimated with ``reference``
+    (one model for every base, so all bases hear the same audio) and corrected when trusted, as the
+    enroll job does for its training clip; the spans are aligned on the corrected audio (video time)."""
     from psfa.bench.bilabial import align_phones, bilabial_segments
+    from psfa.inference.offset import correct_offset
 
     out = []
     for src in person.val:
         rec = load_source(src, cache)
-        phones = align_phones(rec.audio, rec.transcript) if rec.transcript else []
+        fixed, est = correct_offset(rec, reference) if reference is not None else (rec, None)
+        phones = align_phones(fixed.audio, rec.transcript) if rec.transcript else []
         spans = [p.frames(rec.fps, rec.num_frames) for p in bilabial_segments(phones)]
-        out.append(_Validation(rec, spans, M.lip_gap(rec.displacements, rec.identity, topology), rec.confidence > 0))
+        out.append(_Validation(rec, np.asarray(fixed.audio, np.float32), est.to_dict() if est else {}, spans,
+                               M.lip_gap(rec.displacements, rec.identity, topology), rec.confidence > 0))
     return out
 
 
@@ -124,6 +138,16 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
     from psfa.settings import get_settings
     from psfa.training.checkpoint import load_checkpoint
 
+    done = work / "model" / "style.json"
+    if cfg.reuse_enrolled and done.is_file():  # rescoring: the enrolled model of an earlier run
+        import json
+
+        meta = json.loads((work / "model" / "meta.json").read_text())
+        info = {k: meta.get("metrics", {}).get(k) for k in ("steps", "steps_planned", "train_seconds",
+                                                              "windows_per_second", "subject_seconds", "budget_met",
+                                                              "av_offset")}
+        info["reused"] = True
+        return load_checkpoint(work / "model"), np.asarray(json.loads(done.read_text())["style_code"], np.float32), info
     rec = concat_recordings([load_source(s, cache) for s in person.train])
     t0 = time.perf_counter()
     res = enroll(rec, work, preset=cfg.preset, base_model=base, aux_corpora=tuple(get_settings().aux_corpora),
@@ -134,13 +158,16 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
     return load_checkpoint(res.checkpoint_dir), np.asarray(res.style_code, np.float32), info
 
 
-def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float | None, rng) -> tuple[dict, list]:
-    """Pooled scores of one model + style over the validation clips (and the predictions)."""
+def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float | None, rng,
+               raw: bool = False) -> tuple[dict, list]:
+    """Pooled scores of one model + style over the validation clips (and the predictions); ``raw``:
+    the clips' audio as recorded, without their offset correction."""
     from psfa.audio.augment import add_noise
 
     per, preds = [], []
     for v in vals:
-        audio = v.rec.audio if noise is None else add_noise(v.rec.audio, noise, rng, "white")
+        audio = v.rec.audio if raw else v.audio
+        audio = audio if noise is None else add_noise(audio, noise, rng, "white")
         pred = _predict(ck, feat, style, audio, v.rec.num_frames)
         preds.append(pred)
         per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep), pred))
@@ -152,6 +179,16 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
     pooled["best_lag"] = per[0][0].best_lag if per else 0
     pooled["frames"] = frames
     return pooled, preds
+
+
+def _offset_reference(cfg: EnrollProtocolConfig):
+    from psfa.inference.pipeline import default_base_model
+    from psfa.training.checkpoint import load_checkpoint
+
+    if cfg.offset_reference is None:
+        return None
+    path = default_base_model() if cfg.offset_reference == "shipped" else Path(cfg.offset_reference)
+    return load_checkpoint(path)
 
 
 def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], work_dir: Path, out_dir: Path,
@@ -166,6 +203,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
     results: dict = {"config": asdict(cfg), "bases": {k: str(v) for k, v in bases.items()}, "persons": [],
                      "by_base": {}}
     topology = None
+    reference = _offset_reference(cfg)
     vals: dict[str, list[_Validation]] = {}
     enrolled: dict[str, dict[str, tuple]] = {}
     total = len(bases) * len(persons)
@@ -178,7 +216,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
             ck, style, info = _enroll(person, base, Path(work_dir) / bname / person.subject_id, cache, cfg)
             topology = topology or ck.topology
             if person.subject_id not in vals:
-                vals[person.subject_id] = _validation(person, cache, topology)
+                vals[person.subject_id] = _validation(person, cache, topology, reference)
             enrolled[bname][person.subject_id] = (ck, style, info)
     rng = np.random.default_rng(0)
     for person in persons:
@@ -186,12 +224,14 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         entry = {"name": person.name, "subject": person.subject_id, "kind": person.kind, "note": person.note,
                  "language": person.language, "train": [s.label for s in person.train],
                  "val": [s.label for s in person.val], "val_seconds": round(sum(x.rec.seconds for x in v), 2),
-                 "bilabial_segments": sum(len(x.spans) for x in v), "bases": {}}
+                 "bilabial_segments": sum(len(x.spans) for x in v), "val_offset": [x.offset for x in v],
+                 "bases": {}}
         curves = {}
         for bname in bases:
             ck, style, info = enrolled[bname][person.subject_id]
             feat = get_featurizer(ck.featurizer)
             clean, preds = _score_all(ck, feat, style, v, topology, None, rng)
+            raw, _ = _score_all(ck, feat, style, v, topology, None, rng, raw=True)
             noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng)
             thr = M.closure_threshold([x.gt_gap for x in v], [x.spans for x in v])
             closure = M.closure_metrics([M.lip_gap(p, x.rec.identity, topology) for p, x in zip(preds, v)],
@@ -202,7 +242,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                     others[q] = _score_all(ck_q, get_featurizer(ck_q.featurizer), style_q, v, topology, None, rng)[0]["avd_l"]
             other_mean = float(np.mean(list(others.values()))) if others else float("nan")
             entry["bases"][bname] = {
-                "enroll": info, "featurizer": ck.featurizer, "clean": clean, "noisy": noisy,
+                "enroll": info, "featurizer": ck.featurizer, "clean": clean, "raw": raw, "noisy": noisy,
                 "noisy_avd_l_change": noisy["avd_l"] / max(clean["avd_l"], 1e-9) - 1.0,
                 "closure": closure.to_dict(), "closure_threshold": thr.to_dict(),
                 "other_styles_avd_l": others, "own_style_gain": other_mean / max(clean["avd_l"], 1e-9) - 1.0,
@@ -265,7 +305,9 @@ def enroll_markdown(results: dict) -> str:
              "(best within +-5 frames in brackets); `amp` = std of predicted / tracked gap; closures on /p b m/ "
              "from forced alignment; `own` = AVD-L gain of the person's own enrolled model and style over the other "
              "persons'; `10 dB` = AVD-L change with white noise at 10 dB SNR; `A/V offset` = the training clip's "
-             "audio delay estimated by the enroll job (applied when trusted).", ""]
+             "audio delay estimated by the enroll job (applied when trusted); `val A/V` = the same estimate for the "
+             "validation clip (by the shipped base, for every base alike), applied before scoring; `ratio raw` = "
+             "the ratio with the validation audio as recorded.", ""]
     for note in results.get("notes", []):
         lines.append(f"- {note}")
     for bname in results["bases"]:
@@ -276,11 +318,15 @@ def enroll_markdown(results: dict) -> str:
             c = b["clean"]
             off = b["enroll"].get("av_offset") or {}
             offset = (f"{off['delay_ms']:+.0f}" + (" applied" if off.get("applied") else "")) if off else "-"
-            rows.append([p["name"], p["kind"], b["enroll"].get("steps"), offset, c["avd_l"], c["static_l"], c["ratio_l"],
+            voff = (p.get("val_offset") or [{}])[0]
+            val_offset = (f"{voff['delay_ms']:+.0f}" + (" applied" if voff.get("applied") else "")) if voff else "-"
+            r = b.get("raw") or c
+            rows.append([p["name"], p["kind"], b["enroll"].get("steps"), offset, val_offset, c["avd_l"], c["static_l"],
+                         c["ratio_l"], r["ratio_l"],
                          f"{c['gap_corr']:.2f} ({c['gap_corr_best']:.2f})", c["amp_ratio"], b["closure"]["recall"],
                          b["closure"]["false_closure_rate"], f"{100 * b['own_style_gain']:.1f}%",
                          f"{100 * b['noisy_avd_l_change']:+.1f}%"])
-        lines.append(table(["person", "validation", "steps", "A/V offset ms", "AVD-L mm", "static mm", "ratio", "corr", "amp",
+        lines.append(table(["person", "validation", "steps", "train A/V ms", "val A/V ms", "AVD-L mm", "static mm", "ratio", "ratio raw", "corr", "amp",
                             "closure recall", "false closures", "own", "10 dB"], rows))
         s = results["by_base"][bname]
         lines += ["", f"Mean over persons: ratio {s['ratio_l']:.3f} (target <= 0.75), corr {s['gap_corr']:.2f} "

@@ -55,6 +55,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--threads", type=int, default=None, help="with --enroll: torch threads while fine-tuning")
     q.add_argument("--merge", nargs="+", type=Path, default=[], metavar="DIR",
                    help="with --enroll: combine the results.json of runs on other bases (same persons) into --out")
+    q.add_argument("--reuse-enrolled", action="store_true",
+                   help="with --enroll: rescore the models an earlier run enrolled in --work (no training)")
     q.add_argument("--subject-repeat", type=int, default=None, metavar="N",
                    help="with --enroll: visit the subject's windows N times per epoch (schedule study)")
     q.set_defaults(func=run_quality)
@@ -182,7 +184,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))
     res = run_enroll_protocol(bases, persons, args.work or _default_work("enroll"), out,
-                              EnrollProtocolConfig(threads=args.threads, overrides=overrides), progress=_progress_bar())
+                              EnrollProtocolConfig(threads=args.threads, overrides=overrides,
+                                                   reuse_enrolled=args.reuse_enrolled), progress=_progress_bar())
     res.update({"machine": machine, "notes": notes, "seconds": round(time.perf_counter() - t0, 1)})
     write_results(out / "results.json", res)
     write_markdown(out / "report.md", enroll_markdown(res))
