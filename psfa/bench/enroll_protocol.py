@@ -341,7 +341,7 @@ def enroll_markdown(results: dict) -> str:
                                for k in ("avd_l", "ratio_l", "amp_ratio")] for p in results["persons"]]
         lines += ["", f"## `{new}` against `{ref}` (ratios, same run)", "",
                   table(["person", "AVD-L", "static ratio", "amplitude"], rows)]
-    files = [f for p in results["persons"] for f in p.get("files", {}).values()]
+    files = sorted({f for p in results["persons"] for f in p.get("files", {}).values()})
     lines += ["", "Files: " + ", ".join(f"`{f}`" for f in files) + " (side-by-side MP4s carry the clips' audio "
               "and are not committed)."]
     return "\n".join(lines) + "\n"
