@@ -29,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", type=Path, default=None,
                    help="checkpoint to fine-tune (presets that fine-tune default to the shipped base model)")
     p.add_argument("--repeat", type=int, action="append", default=[], metavar="N",
-                   help="visit the windows of the i-th --corpus N times per epoch (repeatable, in --corpus order)")
+                   help="visit the windows of the i-th corpus N times per epoch (repeatable; order: --subject "
+                        "corpora first, then --corpus)")
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
     p.add_argument("--max-steps", type=int, default=None, help="override the preset's step cap")
     p.add_argument("--max-seconds", type=float, default=None, help="override the preset's time cap")
@@ -59,8 +60,8 @@ def run(args: argparse.Namespace) -> int:
                                    "max_seconds": args.max_seconds, "seed": args.seed,
                                    "featurizer": args.featurizer}.items() if v is not None}
     if args.repeat:
-        if len(args.repeat) > len(args.corpus) or min(args.repeat) < 1:
-            raise UserError("--repeat takes one count of 1 or more per --corpus")
+        if len(args.repeat) > len(args.corpus) + len(args.subject) or min(args.repeat) < 1:
+            raise UserError("--repeat takes one count of 1 or more per corpus (--subject ones first, then --corpus)")
         overrides["corpus_repeats"] = tuple(args.repeat)
     config = get_preset(args.preset, **overrides)
     corpora = []
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         corpus = Corpus.create(root, rec.topology)
         for clip in rec.to_clips(args.subject_id):
             corpus.add(clip)
-        corpora.append(corpus)
+        corpora.insert(k, corpus)  # subject corpora first, as in the enroll job (presets oversample corpus 0)
         identity = rec.identity
     if not corpora:
         raise UserError("give at least one --corpus or --subject")

@@ -64,3 +64,16 @@ def test_train_with_another_featurizer(tmp_path, capsys):
                  "-o", str(tmp_path / "ck2")]) == 2
     err = capsys.readouterr().err
     assert "unknown featurizer 'nope'" in err and len(err.strip().splitlines()) == 1
+
+
+def test_train_repeat_counts_per_corpus(tmp_path, capsys):
+    from psfa.data.synth import make_corpus
+
+    corpus = make_corpus(tmp_path / "corpus", subjects=2, sentences=2, seed=4)
+    ck = tmp_path / "ck"
+    assert main(["train", "--preset", "tiny", "--corpus", str(corpus.root), "--repeat", "1", "--repeat", "2",
+                 "-o", str(ck)]) == 2
+    assert "--repeat takes one count" in capsys.readouterr().err
+    assert main(["train", "--preset", "tiny", "--corpus", str(corpus.root), "--repeat", "2", "--max-steps", "1",
+                 "--threads", "1", "-o", str(ck)]) == 0
+    assert json.loads((ck / "config.json").read_text())["train"]["corpus_repeats"] == [2]
