@@ -158,7 +158,7 @@ def nearest_style_accuracy(codes: np.ndarray, labels: list[str], references: dic
 
 # What a user sees --------------------------------------------------------------------------------
 def _pearson(a: np.ndarray, b: np.ndarray) -> float:
-    if len(a) < 3 or float(np.std(a)) < 1e-9 or float(np.std(b)) < 1e-9:
+    if len(a) < 3 or float(np.std(a)) < 1e-6 or float(np.std(b)) < 1e-6:  # float32 constants are not exact
         return float("nan")
     return float(np.corrcoef(a, b)[0, 1])
 
