@@ -111,7 +111,7 @@ class LogMel:
 
     def __init__(self, config: LogMelConfig | None = None, **kw) -> None:
         self.cfg = config or LogMelConfig(**kw)
-        self.name = "logmel"
+        self.name = "logmelcmn" if self.cfg.cmn else "logmel"
         self.dim = self.cfg.n_mels
         self.silence = np.full(self.dim, (np.log10(self.cfg.floor) - self.cfg.offset) / self.cfg.scale, np.float32)
         self._window = np.hanning(self.cfg.win_length + 2)[1:-1]
@@ -187,9 +187,7 @@ def _builtin(name: str, **kw):
     if name == "logmel":
         return LogMel(**kw)
     if name == "logmelcmn":
-        feat = LogMel(cmn=True, **kw)
-        feat.name = "logmelcmn"
-        return feat
+        return LogMel(cmn=True, **kw)
     if name == "phones":
         from psfa.audio.phones import Phones
 

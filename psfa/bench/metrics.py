@@ -157,7 +157,8 @@ def nearest_style_accuracy(codes: np.ndarray, labels: list[str], references: dic
 
 
 # What a user sees --------------------------------------------------------------------------------
-def _pearson(a: np.ndarray, b: np.ndarray) -> float:
+def pearson(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation; NaN for fewer than 3 values or a constant side."""
     if len(a) < 3 or float(np.std(a)) < 1e-6 or float(np.std(b)) < 1e-6:  # float32 constants are not exact
         return float("nan")
     return float(np.corrcoef(a, b)[0, 1])
@@ -172,7 +173,7 @@ def lagged_correlation(gt: np.ndarray, pred: np.ndarray, max_lag: int = 5) -> tu
     best, best_lag = float("-inf"), 0
     for lag in range(-max_lag, max_lag + 1):
         a, b = (gt[lag:], pred[: len(pred) - lag]) if lag >= 0 else (gt[:lag], pred[-lag:])
-        c = _pearson(np.asarray(a), np.asarray(b))
+        c = pearson(np.asarray(a), np.asarray(b))
         if np.isfinite(c) and c > best:
             best, best_lag = c, lag
     return (best if np.isfinite(best) else float("nan")), best_lag
@@ -215,5 +216,5 @@ def motion_scores(pred: np.ndarray, gt: np.ndarray, identity: np.ndarray, topolo
     best, lag = lagged_correlation(gg, gp)
     s_l, s_f = float(still[:, lips].mean()), float(still[:, face].mean())
     a_l, a_f = float(err[:, lips].mean()), float(err[:, face].mean())
-    return MotionScores(a_l, a_f, s_l, s_f, a_l / max(s_l, 1e-9), a_f / max(s_f, 1e-9), _pearson(gg, gp), best,
+    return MotionScores(a_l, a_f, s_l, s_f, a_l / max(s_l, 1e-9), a_f / max(s_f, 1e-9), pearson(gg, gp), best,
                         lag, float(gp.std() / max(float(gg.std()), 1e-9)), int(keep.sum()))

@@ -25,6 +25,7 @@ import numpy as np
 from psfa.audio.augment import add_noise
 from psfa.audio.features import get_featurizer
 from psfa.audio.windows import audio_windows
+from psfa.bench.metrics import pearson
 from psfa.data.corpus import Corpus
 from psfa.topology import get_topology
 
@@ -77,19 +78,14 @@ def collect(corpora: list[Corpus], featurizer_name: str, cfg: ProbeConfig,
     return out
 
 
-def _fit(x: np.ndarray, y: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _fit(x: np.ndarray, y: np.ndarray, ridge: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Ridge weights on standardised ``x``; returns ``(w, x mean, x std, y mean)``."""
     mu, sd = x.mean(0), x.std(0) + 1e-6
     xs = (x - mu) / sd
     ym = y.mean(0)
     a = xs.T @ xs + ridge * len(xs) / 100.0 * np.eye(xs.shape[1])
     w = np.linalg.solve(a, xs.T @ (y - ym))
     return w, mu, sd, ym
-
-
-def _corr(a: np.ndarray, b: np.ndarray) -> float:
-    if a.std() < 1e-9 or b.std() < 1e-9:
-        return float("nan")
-    return float(np.corrcoef(a, b)[0, 1])
 
 
 def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
@@ -110,7 +106,7 @@ def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
         for k in te:
             for source, bucket in ((data.windows, corrs), (data.noisy, noisy_corrs)):
                 pred = ((source[k].reshape(len(source[k]), -1) - mu) / sd) @ w + ym
-                bucket.append(_corr(pred[:, 0], data.gaps[k]))
+                bucket.append(pearson(pred[:, 0], data.gaps[k]))
                 if bucket is corrs:
                     amps.append(float(pred[:, 0].std() / max(data.gaps[k].std(), 1e-9)))
                     truth = data.lips[k] - data.lips[k].mean(0)

@@ -46,7 +46,6 @@ def test_concat_with_logmel_has_both_parts():
 
 
 def test_logmel_mean_normalisation_removes_a_fixed_spectral_tilt():
-    rng = np.random.default_rng(0)
     x = _burst(0.5) + _burst(1.6)
     spec = np.fft.rfft(x)
     f = np.fft.rfftfreq(x.size, 1 / 16000)
@@ -57,4 +56,3 @@ def test_logmel_mean_normalisation_removes_a_fixed_spectral_tilt():
     d_cmn = np.abs(cmn(x)[loud] - cmn(tilted)[loud]).mean()
     assert d_cmn < 0.6 * d_plain
     assert np.allclose(cmn(np.zeros(16000, np.float32)), cmn.silence[None])
-    del rng
