@@ -37,7 +37,11 @@ def test_session_cookie_needs_csrf_on_unsafe_methods(api) -> None:
     assert wrong.status_code == 403
     ok = c.post("/v1/animations", json=body, headers={CSRF_HEADER: csrf})
     assert ok.status_code == 404  # got past auth: the subject does not exist
-    c.cookies.set(SESSION_COOKIE, r.cookies[SESSION_COOKIE][:-2] + "xx")
+    cookie = r.cookies[SESSION_COOKIE]
+    # change a fully significant base64 character of the signature (the last one may carry only padding
+    # bits, and "xx" could equal what was there): the old "[:-2] + 'xx'" left it valid about 1 time in 256
+    swapped = "A" if cookie[-2] != "A" else "B"
+    c.cookies.set(SESSION_COOKIE, cookie[:-2] + swapped + cookie[-1])
     assert c.get("/v1/jobs").status_code == 401  # tampered signature
 
 
