@@ -59,6 +59,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: rescore the models an earlier run enrolled in --work (no training)")
     q.add_argument("--subject-repeat", type=int, default=None, metavar="N",
                    help="with --enroll: visit the subject's windows N times per epoch (schedule study)")
+    q.add_argument("--closure", type=float, default=None, metavar="W",
+                   help="with --enroll: weight of the bilabial closure term while fine-tuning (loss study)")
+    q.add_argument("--lip-weight", type=float, default=None, metavar="W",
+                   help="with --enroll: weight of the paper's lip term while fine-tuning (loss study)")
     q.set_defaults(func=run_quality)
 
     s = bsub.add_parser("speed", help="tracking, training, inference RTF, FLOPs vs peak, render, API latency")
@@ -139,6 +143,16 @@ def _default_work(size: str) -> Path:
     return Path(env) if env else get_settings().data_dir / "bench" / size
 
 
+def _motion_override(args: argparse.Namespace):
+    """The enroll preset's motion-loss weights with --closure / --lip-weight applied (None: unchanged)."""
+    from dataclasses import replace
+
+    from psfa.training.presets import get_preset
+
+    changes = {k: v for k, v in (("closure_weight", args.closure), ("lip_weight", args.lip_weight)) if v is not None}
+    return replace(get_preset("fast").motion, **changes) if changes else None
+
+
 def run_enroll_quality(args: argparse.Namespace) -> int:
     import time
 
@@ -180,7 +194,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     repeat = (args.subject_repeat,) if args.subject_repeat else None
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
-                                          ("corpus_repeats", repeat)) if v is not None)
+                                          ("corpus_repeats", repeat), ("motion", _motion_override(args)))
+                      if v is not None)
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))
     res = run_enroll_protocol(bases, persons, args.work or _default_work("enroll"), out,

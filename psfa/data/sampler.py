@@ -22,6 +22,7 @@ from psfa.audio.windows import audio_windows
 from psfa.data.corpus import Corpus, CorpusError
 from psfa.data.dtw import warp
 from psfa.data.pairing import AlignmentCache, ClipRef, clip_refs, peer_groups
+from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,9 @@ class PairBatch:
             versa); equal to ``motion_i`` / ``motion_j`` where ``same_style``.
         subject_i, subject_j: ``(B,)`` int64 indices into ``PairSampler.subjects``.
         same_style: ``(B,)`` bool.
+        closed_i, closed_j, closed_ti, closed_tj: ``(B, L)`` float32 1 where the lips of ``motion_i``,
+            ``motion_j``, ``target_i``, ``target_j`` are closed (None unless the sampler has a
+            ``closure_level``; see :meth:`PairSampler.closed`).
     """
 
     motion_i: torch.Tensor
@@ -48,9 +52,13 @@ class PairBatch:
     subject_i: torch.Tensor
     subject_j: torch.Tensor
     same_style: torch.Tensor
+    closed_i: torch.Tensor | None = None
+    closed_j: torch.Tensor | None = None
+    closed_ti: torch.Tensor | None = None
+    closed_tj: torch.Tensor | None = None
 
     def to(self, device: torch.device | str) -> "PairBatch":
-        return PairBatch(**{k: v.to(device) for k, v in vars(self).items()})
+        return PairBatch(**{k: v.to(device) if v is not None else None for k, v in vars(self).items()})
 
 
 class PairSampler:
@@ -68,11 +76,13 @@ class PairSampler:
             features of one of its clip's ``variants`` at random (clean included). None: clean only.
         repeats: per corpus (by position), how many times each of its windows is visited per epoch
             (e.g. a small real corpus beside a large synthetic one); missing entries count 1.
+        closure_level: with a value, batches carry closed-lip masks (:meth:`closed`); None: they don't.
     """
 
     def __init__(self, corpora: list[Corpus], featurizer: Featurizer, batch_pairs: int, window: int = 20,
                  history: int = 8, hop: int = 5, seed: int = 0, subjects: list[str] | None = None,
-                 width: int = 16, augment=None, repeats: tuple[int, ...] = ()) -> None:
+                 width: int = 16, augment=None, repeats: tuple[int, ...] = (),
+                 closure_level: float | None = None) -> None:
         if not corpora:
             raise CorpusError("PairSampler needs at least one corpus")
         if len({c.topology for c in corpora}) > 1:
@@ -116,6 +126,9 @@ class PairSampler:
         self._motion: dict[int, np.ndarray] = {}
         self._features: dict[int, np.ndarray] = {}
         self._variants: dict[int, list[np.ndarray]] = {}
+        self.closure_level = closure_level
+        self._closed: dict[int, np.ndarray] = {}
+        self._topology = get_topology(self.corpora[0].topology) if closure_level is not None else None
 
     # Data ---------------------------------------------------------------------------------------
     def prepare(self, progress: Callable[[str, float], None] | None = None) -> None:
@@ -126,6 +139,8 @@ class PairSampler:
             self.features(k)
             if self.augment is not None:
                 self.variants(k)
+            if self.closure_level is not None:
+                self.closed(k)
             for d in self.peers.get(k, []):
                 self.alignments.maps(self.refs[k], self.refs[d])
             if progress:
@@ -152,6 +167,18 @@ class PairSampler:
             r = self.refs[k]
             self._features[k] = corpus_features(self.corpora[r.corpus], r.id, self.featurizer)
         return self._features[k]
+
+    def closed(self, k: int) -> np.ndarray:
+        """``(T,)`` float32 1 where clip ``k``'s lips are closed: its lip gap (identity, or the template
+        where a clip has none, plus displacements) below p5 + level x (median - p5) of that clip."""
+        if k not in self._closed:
+            r = self.refs[k]
+            clip = self.corpora[r.corpus].load(r.id)
+            rest = clip.identity if clip.identity is not None else self._topology.template
+            gap = self._topology.lip_gap(np.asarray(rest, np.float32)[None] + self.motion(k))
+            low, mid = np.percentile(gap, 5), np.median(gap)
+            self._closed[k] = (gap < low + self.closure_level * (mid - low)).astype(np.float32)
+        return self._closed[k]
 
     def variants(self, k: int) -> list[np.ndarray]:
         """The clean and augmented feature frames of clip ``k``."""
@@ -187,8 +214,16 @@ class PairSampler:
             d, s_j = self.windows[int(choices[int(rng.integers(len(choices)))])]
             m_j = self.motion(d)[s_j:s_j + L]
             t_i, t_j, same = m_i, m_j, True
-        return (m_i, m_j, self._audio(k, s, rng), self._audio(d, s_j, rng), t_i, t_j,
+        item = (m_i, m_j, self._audio(k, s, rng), self._audio(d, s_j, rng), t_i, t_j,
                 self._subject_index[self.refs[k].subject], self._subject_index[self.refs[d].subject], same)
+        if self.closure_level is None:
+            return item
+        c_i, c_j = self.closed(k)[s:s + L], self.closed(d)[s_j:s_j + L]
+        if same:
+            return item + (c_i, c_j, c_i, c_j)
+        c_ti = (warp(self.closed(d), a_to_b[s:s + L]) > 0.5).astype(np.float32)
+        c_tj = (warp(self.closed(k), b_to_a[s_j:s_j + L]) > 0.5).astype(np.float32)
+        return item + (c_i, c_j, c_ti, c_tj)
 
     def __iter__(self) -> Iterator[PairBatch]:
         rng = np.random.default_rng([self.seed, self.epoch])
@@ -198,6 +233,6 @@ class PairSampler:
             items = [self._pair(int(w), rng) for w in order[b * self.batch_pairs:(b + 1) * self.batch_pairs]]
             cols = list(zip(*items))
             arrays = [torch.from_numpy(np.ascontiguousarray(np.stack(c), dtype=np.float32)) for c in cols[:6]]
-            yield PairBatch(*arrays, subject_i=torch.tensor(cols[6], dtype=torch.long),
-                            subject_j=torch.tensor(cols[7], dtype=torch.long),
-                            same_style=torch.tensor(cols[8], dtype=torch.bool))
+            masks = [torch.from_numpy(np.stack(c)) for c in cols[9:]]
+            yield PairBatch(*arrays, torch.tensor(cols[6], dtype=torch.long), torch.tensor(cols[7], dtype=torch.long),
+                            torch.tensor(cols[8], dtype=torch.bool), *masks)

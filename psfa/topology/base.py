@@ -15,6 +15,12 @@ class TopologyError(ValueError):
     """A topology (or data claiming one) is malformed or does not match."""
 
 
+def centre_lip_pairs(lip_pairs):
+    """The three central rows of ``lip_pairs (K, 2)`` (numpy or torch): the pairs the lip gap averages."""
+    mid = len(lip_pairs) // 2
+    return lip_pairs[mid - 1 : mid + 2]
+
+
 @dataclass(frozen=True)
 class Topology:
     """A face mesh topology.
@@ -67,6 +73,11 @@ class Topology:
         e = np.concatenate([self.triangles[:, [0, 1]], self.triangles[:, [1, 2]], self.triangles[:, [2, 0]]])
         return np.unique(np.sort(e, axis=1), axis=0)
 
+    @property
+    def centre_lip_pairs(self) -> np.ndarray:
+        """``(3, 2)`` the central inner-lip pairs, whose mean vertical distance is the lip gap."""
+        return centre_lip_pairs(self.lip_pairs)
+
     def lip_gap(self, vertices: np.ndarray) -> np.ndarray:
         """Inner-lip gap in mm: mean upper-minus-lower y over the central lip pairs.
 
@@ -75,7 +86,7 @@ class Topology:
         Returns:
             ``(...)`` gap in mm, about 0 when the lips touch.
         """
-        centre = self.lip_pairs[len(self.lip_pairs) // 2 - 1 : len(self.lip_pairs) // 2 + 2]
+        centre = self.centre_lip_pairs
         up = vertices[..., centre[:, 0], 1]
         lo = vertices[..., centre[:, 1], 1]
         return (up - lo).mean(axis=-1)

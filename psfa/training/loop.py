@@ -75,7 +75,8 @@ def make_sampler(corpora: list[Corpus], featurizer, config: TrainConfig, subject
 
     return PairSampler(corpora, featurizer, batch_pairs=config.batch_pairs, window=config.window,
                        history=config.history, hop=config.hop, seed=config.seed, subjects=subjects,
-                       augment=config.augment, repeats=config.corpus_repeats)
+                       augment=config.augment, repeats=config.corpus_repeats,
+                       closure_level=config.motion.closure_level if config.motion.closure_weight else None)
 
 
 def initial_model(config: TrainConfig, corpora: list[Corpus], topology: Topology, num_subjects: int,

@@ -1,8 +1,13 @@
-"""Per-frame motion losses of the paper: position, motion (velocity) and lip losses.
+"""Per-frame motion losses of the paper (position, motion (velocity), lip) and a bilabial closure term.
 
-All three are sums over vertices (or lip pairs) of squared mm errors, divided by the vertex count N
+The paper's three are sums over vertices (or lip pairs) of squared mm errors, divided by the vertex count N
 (a global constant, so the paper's relative weights are kept and values read as mm^2 per vertex),
 then averaged over frames. Each returns ``(B,)`` per-sample values so callers can mask samples.
+
+The closure term (not in the paper; off in ``paper``) is one-sided: on the frames where the target's
+lips are closed (a ``(B, T)`` mask from :meth:`psfa.data.sampler.PairSampler`), it penalises a predicted
+lip gap wider than the target's, in mm^2. Mean-squared regression of uncertain audio averages a
+closure with the open frames around it, so without it the predicted mouth rarely shuts on /p b m/.
 """
 
 from __future__ import annotations
@@ -11,13 +16,18 @@ from dataclasses import dataclass
 
 import torch
 
+from psfa.topology.base import centre_lip_pairs
+
 
 @dataclass(frozen=True)
 class MotionLossConfig:
-    """lambda_m = 5 (motion), lambda_l = 1 (lip), paper section 4."""
+    """lambda_m = 5 (motion), lambda_l = 1 (lip), paper section 4; the closure term is ours (0: off)."""
 
     motion_weight: float = 5.0
     lip_weight: float = 1.0
+    closure_weight: float = 0.0
+    closure_level: float = 0.25
+    """A frame counts as closed where its clip's lip gap is below p5 + level x (median - p5)."""
 
 
 def position_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -40,12 +50,29 @@ def lip_loss(pred: torch.Tensor, target: torch.Tensor, lip_pairs: torch.Tensor) 
     return (dp - dt).pow(2).sum(dim=(-1, -2)).mean(dim=1) / pred.shape[-2]
 
 
+def closure_loss(pred: torch.Tensor, target: torch.Tensor, lip_pairs: torch.Tensor,
+                 closed: torch.Tensor) -> torch.Tensor:
+    """Mean over the ``closed (B, T)`` frames of relu(predicted gap - target gap)^2; ``(B,)``, 0 if none.
+
+    The gap is the mean vertical distance of the central lip pairs; the identity cancels in the
+    difference, so displacements suffice.
+    """
+    centre = centre_lip_pairs(lip_pairs)
+    up, lo = centre[:, 0], centre[:, 1]
+    gap_p = (pred[:, :, up, 1] - pred[:, :, lo, 1]).mean(dim=-1)
+    gap_t = (target[:, :, up, 1] - target[:, :, lo, 1]).mean(dim=-1)
+    mask = closed.to(pred.dtype)
+    return (torch.relu(gap_p - gap_t).pow(2) * mask).sum(dim=1) / mask.sum(dim=1).clamp(min=1.0)
+
+
 def motion_loss(pred: torch.Tensor, target: torch.Tensor, lip_pairs: torch.Tensor,
-                config: MotionLossConfig = MotionLossConfig()) -> torch.Tensor:
-    """Position + lambda_m * motion + lambda_l * lip, ``(B,)``."""
+                config: MotionLossConfig = MotionLossConfig(), closed: torch.Tensor | None = None) -> torch.Tensor:
+    """Position + lambda_m * motion + lambda_l * lip (+ closure weight * closure on ``closed``), ``(B,)``."""
     out = position_loss(pred, target)
     if config.motion_weight:
         out = out + config.motion_weight * velocity_loss(pred, target)
     if config.lip_weight:
         out = out + config.lip_weight * lip_loss(pred, target, lip_pairs)
+    if config.closure_weight and closed is not None:
+        out = out + config.closure_weight * closure_loss(pred, target, lip_pairs, closed)
     return out

@@ -103,8 +103,15 @@ def joint_loss(outputs: SwapOutputs, batch, config: TrainConfig, lip_pairs: torc
     ti, tj = batch.target_i[:, h:], batch.target_j[:, h:]
     w = config.losses
 
-    def pair(a, ta, bb, tb, mask=None):
-        v = torch.cat([motion_loss(a, ta, lip_pairs, config.motion), motion_loss(bb, tb, lip_pairs, config.motion)])
+    def closed(mask):  # the closed-lip frames of a target (None: no closure term)
+        return mask[:, h:] if mask is not None else None
+
+    own = (closed(batch.closed_i), closed(batch.closed_j))
+    other = (closed(batch.closed_ti), closed(batch.closed_tj))
+
+    def pair(a, ta, bb, tb, closed_ab, mask=None):
+        v = torch.cat([motion_loss(a, ta, lip_pairs, config.motion, closed_ab[0]),
+                       motion_loss(bb, tb, lip_pairs, config.motion, closed_ab[1])])
         if mask is None:
             return v.mean()
         m = torch.cat([mask, mask]).to(v.dtype)
@@ -112,15 +119,15 @@ def joint_loss(outputs: SwapOutputs, batch, config: TrainConfig, lip_pairs: torc
 
     swap_mask = None if config.use_pq else batch.same_style
     terms: dict[str, torch.Tensor] = {
-        "rec": pair(outputs.rec_i, mi, outputs.rec_j, mj),
-        "rec_audio": pair(outputs.audio_rec_i, mi, outputs.audio_rec_j, mj),
+        "rec": pair(outputs.rec_i, mi, outputs.rec_j, mj, own),
+        "rec_audio": pair(outputs.audio_rec_i, mi, outputs.audio_rec_j, mj, own),
     }
     if outputs.swap_i is not None:
-        terms["swp"] = pair(outputs.swap_i, ti, outputs.swap_j, tj, swap_mask)
-        terms["swp_audio"] = pair(outputs.audio_swap_i, ti, outputs.audio_swap_j, tj, swap_mask)
+        terms["swp"] = pair(outputs.swap_i, ti, outputs.swap_j, tj, other, swap_mask)
+        terms["swp_audio"] = pair(outputs.audio_swap_i, ti, outputs.audio_swap_j, tj, other, swap_mask)
     if outputs.cyc_i is not None:
-        terms["cyc"] = pair(outputs.cyc_i, mi, outputs.cyc_j, mj)
-        terms["cyc_audio"] = pair(outputs.audio_cyc_i, mi, outputs.audio_cyc_j, mj)
+        terms["cyc"] = pair(outputs.cyc_i, mi, outputs.cyc_j, mj, own)
+        terms["cyc_audio"] = pair(outputs.audio_cyc_i, mi, outputs.audio_cyc_j, mj, own)
     total = sum(getattr(w, k) * v for k, v in terms.items() if getattr(w, k))
     parts = {k: float(v.detach()) for k, v in terms.items()}
     parts["total"] = float(total.detach())

@@ -64,10 +64,33 @@ def test_cross_subject_targets_approach_the_exact_swap(small_corpus) -> None:
     assert np.median(errs_target) < 0.6 * np.median(errs_input), (errs_target, errs_input)
 
 
+def test_closed_lip_masks_follow_the_clips_lip_gap(small_corpus, lonely_corpus) -> None:
+    from psfa.topology import get_topology
+
+    s = PairSampler([small_corpus, lonely_corpus], LogMel(), 4, seed=1, closure_level=0.25)
+    topo = get_topology(small_corpus.topology)
+    for k in range(len(s.refs)):
+        clip = small_corpus.load(s.refs[k].id) if s.refs[k].corpus == 0 else lonely_corpus.load(s.refs[k].id)
+        rest = clip.identity if clip.identity is not None else topo.template
+        gap = topo.lip_gap(rest[None] + clip.displacements)
+        mask = s.closed(k).astype(bool)
+        assert 0.02 < mask.mean() < 0.6  # some frames, not most
+        assert gap[mask].max() < gap[~mask].min()  # exactly the narrowest gaps
+    saw_same = saw_cross = False
+    for b in s:
+        assert b.closed_i.shape == b.closed_ti.shape == b.motion_i.shape[:2]
+        same = b.same_style
+        assert torch.equal(b.closed_ti[same], b.closed_i[same]) and torch.equal(b.closed_tj[same], b.closed_j[same])
+        saw_same |= bool(same.any())
+        saw_cross |= bool((~same).any())
+    assert saw_same and saw_cross
+    assert next(iter(PairSampler([small_corpus], LogMel(), 2))).closed_i is None
+
+
 def test_sampler_is_seeded_and_filters_subjects(small_corpus) -> None:
     a = next(iter(PairSampler([small_corpus], LogMel(), 3, seed=5)))
     b = next(iter(PairSampler([small_corpus], LogMel(), 3, seed=5)))
-    assert all(torch.equal(x, y) for x, y in zip(vars(a).values(), vars(b).values()))
+    assert all(x is None and y is None or torch.equal(x, y) for x, y in zip(vars(a).values(), vars(b).values()))
     s = PairSampler([small_corpus], LogMel(), 3, seed=5, subjects=["S02", "S01"])
     batch = next(iter(s))
     assert s.subjects == ["S02", "S01"] and set(batch.subject_i.tolist()) <= {0, 1}

@@ -76,6 +76,24 @@ def test_loss_terms_follow_weights_and_ablations(model, make_batch):
     assert out.swap_i is not None and out.cyc_i is None
 
 
+def test_closure_masks_reach_every_term_only_when_weighted(model, make_batch, topology):
+    from dataclasses import replace
+
+    batch = make_batch()
+    pairs = torch.as_tensor(topology.lip_pairs)
+    plain = get_preset("tiny")
+    closing = replace(plain, motion=replace(plain.motion, closure_weight=10.0))
+    with torch.no_grad():
+        out = two_pass_forward(model, batch, plain)
+        _, without_masks = joint_loss(out, batch, closing, pairs, model.history)
+        masked = replace(batch, **{k: torch.ones(batch.motion_i.shape[:2])
+                                   for k in ("closed_i", "closed_j", "closed_ti", "closed_tj")})
+        _, base = joint_loss(out, masked, plain, pairs, model.history)
+        _, closed = joint_loss(out, masked, closing, pairs, model.history)
+    assert without_masks == base  # no masks in the batch: the term is skipped
+    assert all(closed[k] > base[k] for k in ("rec", "swp", "cyc", "rec_audio", "swp_audio", "cyc_audio"))
+
+
 def test_every_ablation_preset_exists_and_differs_from_paper():
     from psfa.training.presets import ABLATIONS
 
