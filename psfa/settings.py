@@ -47,6 +47,10 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535)
     log_level: str = "INFO"
     max_upload_mb: int = Field(default=500, ge=1)
+    max_json_bytes: int = Field(default=1024 * 1024, ge=1024)
+    """Largest JSON (or other non-upload) request body in bytes, counted as it arrives (413 past it)."""
+    max_json_depth: int = Field(default=64, ge=2, le=1000)
+    """Deepest nesting of arrays and objects accepted in a JSON body (400 ``json-too-deep`` past it)."""
     enroll_min_seconds: float = Field(default=20.0, gt=0)
     enroll_max_seconds: float = Field(default=180.0, gt=0)
     animate_max_seconds: float = Field(default=600.0, gt=0)
@@ -89,13 +93,15 @@ class Settings(BaseSettings):
     def _check(self) -> "Settings":
         if self.enroll_min_seconds >= self.enroll_max_seconds:
             raise ValueError("enroll_min_seconds must be below enroll_max_seconds")
-        if self.env is Environment.production:
+        if self.env is not Environment.development:  # test and production: no development secrets
             if self.secret_key == INSECURE_DEV_SECRET or len(self.secret_key) < 32:
                 raise ValueError(
-                    "PSFA_SECRET_KEY must be set to a random string of 32+ characters outside development"
+                    f"PSFA_ENV={self.env.value}: PSFA_SECRET_KEY must be set to a random string of 32+ "
+                    "characters (the development secret is accepted only with PSFA_ENV=development)"
                 )
             if self.bootstrap_dev_keys:
-                raise ValueError("PSFA_BOOTSTRAP_DEV_KEYS must be false outside development")
+                raise ValueError(f"PSFA_ENV={self.env.value}: PSFA_BOOTSTRAP_DEV_KEYS must be false "
+                                 "(development keys are created only with PSFA_ENV=development)")
         return self
 
     # Resolved locations -------------------------------------------------------------------------

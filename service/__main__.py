@@ -1,7 +1,8 @@
 """``python -m service`` (``make up``): the API (uvicorn), one Celery worker subprocess on both queues
 and the dashboard, on one machine with the embedded defaults (SQLite, filesystem broker, local
 storage). In development the first start creates an admin key and a demo tenant key and prints them
-once. Ctrl-C stops both processes.
+once. Ctrl-C stops both processes. The worker is supervised (service/supervisor.py): if it dies it is
+started again with a backoff, and its state shows in ``GET /v1/health`` and on the admin overview.
 
 ``python -m service --no-worker`` runs the API alone (several machines: see docs/deploy.md);
 ``python -m service migrate`` applies the registry migrations; ``python -m service create-key --tenant T``
@@ -11,50 +12,65 @@ creates a tenant (if needed) and prints a new API key for it.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import os
 import signal
 import subprocess
 import sys
+from collections.abc import Callable
 
 import uvicorn
+from pydantic import ValidationError
 
-from psfa.settings import get_settings
+from psfa.settings import Settings, get_settings
 from service.app import create_app
 from service.auth import bootstrap_dev_keys
 from service.registry.db import Registry
+from service.supervisor import WorkerSupervisor, expire_leases_of
 
 log = logging.getLogger("service")
 
 
-def _die_with_parent() -> None:
-    """In the child: ask Linux to send SIGTERM when the parent dies (uvicorn re-raises SIGTERM after
-    its graceful shutdown, so the parent's ``finally`` does not run in that case)."""
+def _die_with_parent() -> Callable[[], object] | None:
+    """For the child: ask Linux to send SIGTERM when the thread that started it dies (uvicorn re-raises
+    SIGTERM after its graceful shutdown, so the parent's ``finally`` does not run in that case). libc's
+    ``prctl`` is resolved here, in the parent: the forked child (the API process has threads) only makes
+    the C call, no import and no Python-level locking. None where there is no ``prctl`` (not Linux: the
+    ``finally`` below still stops the worker on Ctrl-C)."""
     try:
         import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:  # not Linux: the finally block below still stops the worker on Ctrl-C
-        pass
+        prctl = ctypes.CDLL("libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    return functools.partial(prctl, 1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
 
 
 def start_worker(concurrency: int) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "worker", "--queues", "cpu,train", "--concurrency", str(concurrency),
            "--name", "psfa-embedded@%h"]
     # own session: Ctrl-C reaches only the API, which then stops the worker once (warm shutdown)
-    return subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, preexec_fn=_die_with_parent)
+    return subprocess.Popen(cmd, env=os.environ.copy(), start_new_session=True, preexec_fn=_die_with_parent())
 
 
-def stop_worker(proc: subprocess.Popen, timeout: float = 20.0) -> None:
-    if proc.poll() is not None:
-        return
-    log.info("stopping the worker (pid %d)", proc.pid)
-    proc.send_signal(signal.SIGTERM)  # warm shutdown: the running task finishes or is requeued on restart
+def load_settings(parser: argparse.ArgumentParser) -> Settings:
+    """The settings, or exit with status 2 and one line per refused value (e.g. the development secret
+    outside ``PSFA_ENV=development``): a configuration error, not a crash with a traceback."""
     try:
-        proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+        return get_settings()
+    except ValidationError as e:
+        lines = [(".".join(map(str, err["loc"])) + ": " if err["loc"] else "") +
+                 err["msg"].removeprefix("Value error, ") for err in e.errors()]
+        parser.exit(2, "python -m service: invalid settings:\n  " + "\n  ".join(lines) + "\n")
+
+
+def supervise_worker(settings: Settings, registry: Registry) -> WorkerSupervisor:
+    """Start the embedded worker under a :class:`WorkerSupervisor` that restarts it when it dies."""
+    supervisor = WorkerSupervisor(lambda: start_worker(settings.worker_concurrency),
+                                  on_exit=lambda pid: expire_leases_of(registry, pid))
+    supervisor.start()
+    return supervisor
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -68,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     ck.add_argument("--name", default="", help="tenant display name for a new tenant")
     ck.add_argument("--admin", action="store_true")
     args = parser.parse_args(argv)
-    settings = get_settings()
+    settings = load_settings(parser)
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     registry = Registry(settings.resolved_database_url)
@@ -98,13 +114,16 @@ def main(argv: list[str] | None = None) -> None:
             f"  API:       http://{settings.host}:{settings.port}/v1   (docs: /docs)\n"
             f"  Dashboard: http://{settings.host}:{settings.port}/dashboard\n\n")
         sys.stdout.flush()
-    worker = None if args.no_worker or not settings.embedded_worker else start_worker(settings.worker_concurrency)
+    app = create_app(settings, migrate=False)
+    supervisor = None
+    if not args.no_worker and settings.embedded_worker:
+        supervisor = supervise_worker(settings, app.state.registry)
+    app.state.worker_supervisor = supervisor
     try:
-        uvicorn.run(create_app(settings, migrate=False), host=settings.host, port=settings.port,
-                    log_level=settings.log_level.lower())
+        uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level.lower())
     finally:
-        if worker is not None:
-            stop_worker(worker)
+        if supervisor is not None:
+            supervisor.stop()
 
 
 if __name__ == "__main__":

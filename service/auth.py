@@ -2,8 +2,10 @@
 signed session cookie ``psfa_session``.
 
 Keys are stored as SHA-256 hashes. A session cookie (itsdangerous, signed with ``settings.secret_key``)
-holds the key id and a CSRF token; unsafe methods authenticated by the cookie need the header
-``X-CSRF-Token`` equal to that token. Every route takes a :class:`Principal` and scopes its queries by
+holds the key id, a random session id ``sid`` and a CSRF token; unsafe methods authenticated by the
+cookie need the header ``X-CSRF-Token`` equal to that token. Signing out records the ``sid`` in the
+registry's ``revoked_sessions`` until the cookie would have expired, so a copy of the cookie is refused
+by every API process. Every route takes a :class:`Principal` and scopes its queries by
 ``principal.tenant_id``.
 """
 
@@ -20,13 +22,13 @@ from dataclasses import dataclass, field
 from fastapi import Depends, Request, Response
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 from itsdangerous import BadSignature, URLSafeTimedSerializer
-from sqlalchemy import select
+from sqlalchemy import delete, select
 
 from psfa.settings import Environment, Settings
 from service.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
-from service.registry.models import ApiKey, Tenant, utcnow
+from service.registry.models import ApiKey, RevokedSession, Tenant, utcnow
 
 KEY_PREFIX = "psfa_"
 SESSION_COOKIE = "psfa_session"
@@ -155,7 +157,7 @@ def issue_session(response: Response, key: ApiKey | Principal, settings: Setting
     """Set the ``psfa_session`` cookie for a validated key; returns the CSRF token it holds."""
     key_id = key.key_id if isinstance(key, Principal) else key.id
     csrf = secrets.token_urlsafe(24)
-    value = _serializer(settings).dumps({"kid": key_id, "csrf": csrf})
+    value = _serializer(settings).dumps({"kid": key_id, "sid": secrets.token_urlsafe(24), "csrf": csrf})
     response.set_cookie(SESSION_COOKIE, value, max_age=settings.session_max_age_s, httponly=True,
                         samesite="lax", secure=settings.env is Environment.production, path="/")
     return csrf
@@ -166,12 +168,66 @@ def clear_session(response: Response) -> None:
 
 
 def read_session(value: str, settings: Settings) -> dict | None:
-    """The cookie payload ``{"kid", "csrf"}`` if the signature is good and it has not expired."""
+    """The cookie payload ``{"kid", "sid", "csrf"}`` if the signature is good and it has not expired
+    (says nothing about sign-out: use :func:`load_session`)."""
     try:
         data = _serializer(settings).loads(value, max_age=settings.session_max_age_s)
     except BadSignature:
         return None
-    return data if isinstance(data, dict) and {"kid", "csrf"} <= data.keys() else None
+    return data if isinstance(data, dict) and {"kid", "sid", "csrf"} <= data.keys() else None
+
+
+@dataclass(frozen=True)
+class SessionCheck:
+    """The outcome of :func:`load_session`: the payload and live key row, or why it was refused."""
+
+    data: dict | None = None
+    key: ApiKey | None = None
+    refused: str | None = None
+    """``expired`` (bad signature, too old, or an old cookie without a session id), ``signed-out``,
+    ``key-revoked``; None when valid."""
+
+
+def load_session(registry: Registry, value: str, settings: Settings) -> SessionCheck:
+    """Validate a session cookie: signature and age, not signed out, its key not revoked."""
+    data = read_session(value, settings)
+    if data is None:
+        return SessionCheck(refused="expired")
+    with registry.session() as s:
+        if s.get(RevokedSession, str(data["sid"])) is not None:
+            return SessionCheck(data, refused="signed-out")
+        row = s.scalar(select(ApiKey).where(ApiKey.id == str(data["kid"]), ApiKey.revoked_at.is_(None)))
+    if row is None:
+        return SessionCheck(data, refused="key-revoked")
+    return SessionCheck(data, row)
+
+
+def revoke_session(registry: Registry, value: str | None, settings: Settings) -> bool:
+    """Record a valid cookie's session id as signed out (until it would expire anyway) and prune the
+    expired records. Returns whether a session was revoked; idempotent."""
+    data = read_session(value, settings) if value else None
+    if data is None:
+        return False
+    now = utcnow()
+    with registry.session() as s:
+        s.execute(delete(RevokedSession).where(RevokedSession.expires_at < now))
+        if s.get(RevokedSession, str(data["sid"])) is None:
+            s.add(RevokedSession(sid=str(data["sid"]), key_id=str(data["kid"]), revoked_at=now,
+                                 expires_at=now + dt.timedelta(seconds=settings.session_max_age_s)))
+    return True
+
+
+def end_session(request: Request, response: Response) -> bool:
+    """Sign out: revoke the request's session cookie on the server and clear it in the browser."""
+    revoked = revoke_session(request.app.state.registry, request.cookies.get(SESSION_COOKIE),
+                             request.app.state.settings)
+    clear_session(response)
+    return revoked
+
+
+_SESSION_REFUSALS = {"expired": "the session expired; sign in again",
+                     "signed-out": "the session was signed out; sign in again",
+                     "key-revoked": "the session's key was revoked"}
 
 
 def _unauthorized(detail: str) -> Problem:
@@ -203,13 +259,10 @@ def authenticate(
         return principal
     cookie = request.cookies.get(SESSION_COOKIE)
     if cookie:
-        data = read_session(cookie, settings)
-        if data is None:
-            raise _unauthorized("the session expired; sign in again")
-        with registry.session() as s:
-            row = s.scalar(select(ApiKey).where(ApiKey.id == data["kid"], ApiKey.revoked_at.is_(None)))
-        if row is None:
-            raise _unauthorized("the session's key was revoked")
+        check = load_session(registry, cookie, settings)
+        if check.refused is not None:
+            raise _unauthorized(_SESSION_REFUSALS[check.refused])
+        data, row = check.data, check.key
         if request.method not in SAFE_METHODS:
             sent = request.headers.get(CSRF_HEADER, "")
             if not sent or not hmac.compare_digest(sent, str(data["csrf"])):

@@ -1,4 +1,5 @@
-"""Cheap upload checks in the API: content sniffing and a PyAV probe (no decoding of the whole file).
+"""Cheap upload checks in the API: content sniffing and a PyAV probe (stream headers, one decoded video
+frame, and the real packets of the last seconds, so a truncated file is refused; no full decode).
 
 Bad input gets its 4xx at upload; the worker raises the same codes (psfa.errors.InputMediaError) when
 it finds a problem later, so the problem ``type`` is the same either way.
@@ -57,9 +58,44 @@ def _sniff(head: bytes, table) -> bool:
     return any(head[off:off + len(magic)] == magic for off, magic in table)
 
 
+#: containers whose declared duration comes from an index or header (not estimated from the bit rate):
+#: packets that end well before it mean the file was cut short
+_INDEXED_FORMATS = frozenset({"mov,mp4,m4a,3gp,3g2,mj2", "matroska,webm", "avi", "wav", "flac", "aiff", "w64"})
+#: seconds before the declared end where the probe starts reading real packets
+_TAIL_WINDOW_S = 2.0
+#: how far (s) the real packets may end before the declared duration (priming, rounding, edit lists)
+_TRUNCATION_TOLERANCE_S = 0.5
+
+
+def _packets_end(c, streams: list, from_s: float | None) -> float | None:
+    """Demux ``streams`` of the open container ``c`` from ``from_s`` seconds (None: from where it
+    stands) to EOF and return the latest packet end (pts + duration, s), None when no packet came."""
+    if from_s is not None:
+        c.seek(int(max(from_s, 0.0) * 1e6), backward=True, any_frame=True)
+    end = None
+    for pkt in c.demux(*streams):
+        if pkt.pts is None or not pkt.size:
+            continue
+        t = float((pkt.pts + (pkt.duration or 0)) * pkt.time_base)
+        end = t if end is None else max(end, t)
+    return end
+
+
+def _real_duration(c, streams: list, start_s: float, claimed_s: float) -> float:
+    """The duration (s) the file's real packets reach: read from ``_TAIL_WINDOW_S`` before the declared
+    end ``claimed_s`` (s from ``start_s``); when nothing is there (cut short) or nothing is declared,
+    demux everything from the start."""
+    end = _packets_end(c, streams, start_s + claimed_s - _TAIL_WINDOW_S) if claimed_s else None
+    if end is None:
+        end = _packets_end(c, streams, 0.0)
+    return max((end or 0.0) - start_s, 0.0)
+
+
 def probe(path: Path) -> MediaInfo:
-    """Open the container with PyAV and read stream headers (and a first packet for the duration of
-    streams that do not declare it). Raises InputMediaError(corrupt-media) if it cannot be parsed."""
+    """Open the container with PyAV, read stream headers, decode one video frame and check that the real
+    packets reach the declared duration (read from the last seconds only). ``duration_s`` is the declared
+    duration, or the real one when nothing is declared or a bit-rate estimate overshoots. Raises
+    InputMediaError(corrupt-media) if the file cannot be parsed or is cut short of its declared length."""
     import av
 
     try:
@@ -77,6 +113,17 @@ def probe(path: Path) -> MediaInfo:
                     next(c.decode(v))
                 except StopIteration:
                     raise InputMediaError("the video stream has no frames", "corrupt-media") from None
+            streams = [st for st in (v, a) if st is not None]
+            if streams:
+                start = float(c.start_time) / 1e6 if c.start_time is not None else 0.0
+                real = _real_duration(c, streams, start, duration)
+                if real < duration - _TRUNCATION_TOLERANCE_S:
+                    if c.format.name in _INDEXED_FORMATS:
+                        raise InputMediaError(f"the file is truncated: its streams end at {real:.1f} s but its "
+                                              f"header declares {duration:.1f} s", "corrupt-media")
+                    duration = real  # the declared duration was an estimate
+                elif not duration:
+                    duration = real
             fps = float(v.average_rate) if v is not None and v.average_rate else None
             return MediaInfo(duration, v is not None, a is not None,
                              v.codec_context.width if v is not None else None,

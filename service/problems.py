@@ -13,9 +13,13 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import InternalError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from psfa.errors import UserError
+from service.registry.db import is_outage, outage_reason
+from service.storage.base import StorageUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +30,7 @@ PROBLEM_JSON = "application/problem+json"
 PROBLEMS: dict[str, tuple[int, str]] = {
     "bad-request": (400, "Bad request"),
     "malformed-json": (400, "Malformed JSON body"),
+    "json-too-deep": (400, "JSON body nested too deeply"),
     "validation-error": (422, "Request validation failed"),
     "unauthorized": (401, "Missing or invalid credentials"),
     "forbidden": (403, "Not allowed"),
@@ -61,6 +66,8 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "timeout": (500, "The job ran past its time limit"),
     "internal-error": (500, "Internal error"),
     "unavailable": (503, "Service unavailable"),
+    "storage-unavailable": (503, "The artifact store cannot be written"),
+    "database-unavailable": (503, "The database cannot be used"),
 }
 
 
@@ -134,8 +141,40 @@ def install(app: FastAPI) -> None:
         body = problem_body(code, str(exc.detail) if exc.detail else None, status=exc.status_code)
         return problem_response({**body, "instance": request.url.path}, getattr(exc, "headers", None))
 
+    install_unavailable(app)
+
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return problem_response({**problem_body("internal-error", "an unexpected error occurred"),
                                  "instance": request.url.path})
+
+
+#: seconds a client is asked to wait (``Retry-After``) after a 503 ``*-unavailable``
+UNAVAILABLE_RETRY_AFTER_S = 5
+
+
+def install_unavailable(app: FastAPI) -> None:
+    """Outages of what the API writes to answer 503 with ``Retry-After``, not 500: a failed write to the
+    artifact store (``storage-unavailable``) and a database that cannot be used (``database-unavailable``:
+    read-only, locked past the busy timeout, disk I/O, full, unreachable; see ``registry.db.is_outage``)."""
+    retry = {"Retry-After": str(UNAVAILABLE_RETRY_AFTER_S)}
+
+    @app.exception_handler(StorageUnavailable)
+    async def _storage(request: Request, exc: StorageUnavailable) -> JSONResponse:
+        log.warning("storage unavailable on %s %s: %s", request.method, request.url.path, exc)
+        body = problem_body("storage-unavailable", f"{exc}; retry later")
+        return problem_response({**body, "instance": request.url.path}, retry)
+
+    async def _database(request: Request, exc: Exception) -> JSONResponse:
+        if not is_outage(exc):
+            raise exc  # a bug, not an outage: the generic 500 below
+        reason = "timeout" if isinstance(exc, PoolTimeout) else outage_reason(exc)
+        log.warning("database unavailable (%s) on %s %s: %s", reason, request.method, request.url.path,
+                    getattr(exc, "orig", exc))
+        body = problem_body("database-unavailable", f"the database cannot be used ({reason}); retry later",
+                            reason=reason)
+        return problem_response({**body, "instance": request.url.path}, retry)
+
+    for error in (OperationalError, InternalError, PoolTimeout):  # InternalError: PostgreSQL read-only (25006)
+        app.add_exception_handler(error, _database)

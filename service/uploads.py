@@ -4,7 +4,9 @@ validate it there, then move it into the artifact store under a generated key.""
 from __future__ import annotations
 
 import hashlib
+import logging
 import shutil
+import time
 import uuid
 from contextlib import contextmanager
 from collections.abc import Iterator
@@ -16,6 +18,8 @@ from psfa.settings import Settings
 from service.problems import Problem
 from service.storage.base import CHUNK
 
+log = logging.getLogger(__name__)
+
 
 @dataclass
 class Spooled:
@@ -24,10 +28,40 @@ class Spooled:
     sha256: str
 
 
+#: a spool file untouched this long (s) belongs to an upload whose process died; sweep_spool removes it
+SPOOL_STALE_S = 3600.0
+
+
+def spool_dir(settings: Settings) -> Path:
+    """Where uploads are spooled while they are checked: ``<data_dir>/tmp/uploads``."""
+    return settings.data_dir / "tmp" / "uploads"
+
+
+def sweep_spool(settings: Settings, stale_s: float = SPOOL_STALE_S) -> int:
+    """Remove spool files not written for ``stale_s`` seconds (left by a process killed mid-upload; a
+    live upload rewrites its file continuously). Returns how many were removed."""
+    folder = spool_dir(settings)
+    if not folder.is_dir():
+        return 0
+    cutoff = time.time() - stale_s
+    removed = 0
+    for path in folder.iterdir():
+        try:
+            if path.is_file() and path.stat().st_mtime < cutoff:
+                path.unlink()
+                removed += 1
+        except FileNotFoundError:  # another process swept it first
+            continue
+    if removed:
+        log.info("removed %d stale upload spool file(s) from %s", removed, folder)
+    return removed
+
+
 @contextmanager
 def spool(stream: BinaryIO, settings: Settings, suffix: str = "") -> Iterator[Spooled]:
-    """Copy ``stream`` to ``<data_dir>/tmp``; 413 past ``max_upload_bytes``; the file is removed after."""
-    folder = settings.data_dir / "tmp" / "uploads"
+    """Copy ``stream`` to ``<data_dir>/tmp/uploads``; 413 past ``max_upload_bytes``; the file is removed
+    after, whether the upload is kept, refused or cut off."""
+    folder = spool_dir(settings)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{uuid.uuid4().hex}{suffix}"
     digest = hashlib.sha256()

@@ -1,5 +1,11 @@
 """Webhook delivery: one row per (job, event), a signed POST, retries with exponential backoff on
-network errors and 5xx (and 408 / 429); any other 4xx stops."""
+network errors and 5xx (and 408 / 429); any other 4xx stops.
+
+The host is resolved once per attempt and every address checked (outside development: public only,
+see service/webhooks.py); the POST goes to a checked address with the original name in ``Host`` and
+TLS SNI, so DNS rebinding between check and connect cannot reach an internal address. A refused
+address fails the delivery without retry.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +19,8 @@ from sqlalchemy import select
 from service.registry.ids import new_id
 from service.registry.models import TERMINAL, Job, WebhookDelivery, utcnow
 from service.routes.common import render_job
-from service.webhooks import ID_HEADER, SIGNATURE_HEADER, payload, sign, tenant_secret
+from service.webhooks import (ID_HEADER, SIGNATURE_HEADER, WebhookAddressError, checked_addresses, payload, pin,
+                              sign, tenant_secret)
 from worker.context import WorkerContext
 
 log = logging.getLogger(__name__)
@@ -46,6 +53,26 @@ def backoff_s(attempt: int) -> float:
     return float(min(300, 2 ** max(0, attempt - 1)))
 
 
+def post_pinned(url: str, addresses: list[str], body: bytes, headers: dict, timeout_s: float
+                ) -> tuple[int | None, str | None]:
+    """POST to each checked address in turn until one connects (``Host`` and SNI stay the URL's name;
+    no redirects, no new DNS lookup). Returns ``(status code, None)`` or ``(None, error)``."""
+    error = "no address"
+    with httpx.Client(timeout=timeout_s, follow_redirects=False) as client:
+        for address in addresses:
+            target = pin(url, address)
+            extensions = {"sni_hostname": target.sni_hostname} if target.sni_hostname else None
+            try:
+                r = client.post(target.url, content=body, headers={**headers, "Host": target.host_header},
+                                extensions=extensions)
+                return r.status_code, None
+            except (httpx.ConnectError, httpx.ConnectTimeout) as e:  # this address is down: try the next one
+                error = f"{type(e).__name__}: {e} ({address})"
+            except httpx.HTTPError as e:
+                return None, f"{type(e).__name__}: {e}"
+    return None, error
+
+
 def deliver(ctx: WorkerContext, delivery_id: str) -> DeliveryResult:
     with ctx.registry.session() as s:
         row = s.get(WebhookDelivery, delivery_id)
@@ -57,14 +84,15 @@ def deliver(ctx: WorkerContext, delivery_id: str) -> DeliveryResult:
     ts = int(time.time())
     headers = {"Content-Type": "application/json", ID_HEADER: delivery_id, "User-Agent": "psfa-webhooks/1",
                SIGNATURE_HEADER: sign(tenant_secret(ctx.settings, tenant_id), delivery_id, ts, body)}
-    code, error = None, None
+    code, error, retryable = None, None, True
     try:
-        r = httpx.post(url, content=body, headers=headers, timeout=ctx.settings.webhook_timeout_s,
-                       follow_redirects=False)
-        code = r.status_code
-    except httpx.HTTPError as e:
-        error = f"{type(e).__name__}: {e}"
-    retryable = code is None or code >= 500 or code in (408, 429)
+        addresses = checked_addresses(url, ctx.settings)
+    except WebhookAddressError as e:
+        error, retryable = f"refused: {e}", e.retryable
+        log.warning("webhook %s not sent: %s", delivery_id, e)
+    else:
+        code, error = post_pinned(url, addresses, body, headers, ctx.settings.webhook_timeout_s)
+        retryable = code is None or code >= 500 or code in (408, 429)
     with ctx.registry.session() as s:
         row = s.get(WebhookDelivery, delivery_id)
         row.attempts, row.last_status_code, row.last_error = attempt, code, error

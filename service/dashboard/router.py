@@ -17,7 +17,7 @@ from fastapi import APIRouter, Depends, Form, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
 
-from service.auth import Principal, clear_session, issue_session, lookup_key, require, require_admin
+from service.auth import Principal, end_session, issue_session, lookup_key, require, require_admin
 from service.dashboard import queries as dq
 from service.dashboard.session import (LOGIN_CSRF_COOKIE, PageSession, csrf_matches, login_token, page_session,
                                        set_login_cookie)
@@ -148,7 +148,7 @@ def _logout(request: Request, area: str, csrf_token: str) -> Response:
     if ps is not None and not csrf_matches(csrf_token, ps.csrf):
         raise Problem("csrf-failed", "the log-out form's CSRF token is wrong")
     resp = RedirectResponse(f"/{area}/login", status_code=303)
-    clear_session(resp)
+    end_session(request, resp)  # revoked on the server: a copy of the cookie stops working too
     return resp
 
 
@@ -202,7 +202,14 @@ def admin_overview(request: Request) -> Response:
                    counts=rq.status_counts(registry), queues=rq.queue_lengths(registry),
                    workers=rq.live_workers(registry, within_s=within), within=within,
                    failures=[JobEnvelope.of(j) for j in failures],
-                   failure_tenants={j.id: j.tenant_id for j in failures})
+                   failure_tenants={j.id: j.tenant_id for j in failures},
+                   embedded_worker=_embedded_worker(request))
+
+
+def _embedded_worker(request: Request) -> dict | None:
+    """The supervised embedded worker's state (service/supervisor.py), None when none runs here."""
+    supervisor = getattr(request.app.state, "worker_supervisor", None)
+    return supervisor.status() if supervisor is not None else None
 
 
 @router.get("/admin/jobs", response_class=HTMLResponse)

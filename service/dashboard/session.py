@@ -13,12 +13,11 @@ import secrets
 from dataclasses import dataclass
 
 from fastapi import Request, Response
-from sqlalchemy import select
 
 from psfa.settings import Environment, Settings
-from service.auth import SESSION_COOKIE, Principal, read_session
+from service.auth import SESSION_COOKIE, Principal, load_session
 from service.registry.db import Registry
-from service.registry.models import ApiKey, Tenant
+from service.registry.models import Tenant
 
 LOGIN_CSRF_COOKIE = "psfa_login_csrf"
 
@@ -34,19 +33,18 @@ class PageSession:
 
 
 def page_session(request: Request) -> PageSession | None:
-    """The signed-in key behind the request's session cookie, or None (expired, revoked, absent)."""
+    """The signed-in key behind the request's session cookie, or None (expired, signed out, key revoked,
+    absent)."""
     cookie = request.cookies.get(SESSION_COOKIE)
     if not cookie:
         return None
     settings: Settings = request.app.state.settings
-    data = read_session(cookie, settings)
-    if data is None:
-        return None
     registry: Registry = request.app.state.registry
+    check = load_session(registry, cookie, settings)
+    if check.refused is not None:
+        return None
+    data, row = check.data, check.key
     with registry.session() as s:
-        row = s.scalar(select(ApiKey).where(ApiKey.id == str(data["kid"]), ApiKey.revoked_at.is_(None)))
-        if row is None:
-            return None
         tenant = s.get(Tenant, row.tenant_id)
         principal = Principal(row.tenant_id, row.id, tuple(row.scopes or ()), bool(row.is_admin), "session")
         return PageSession(principal, str(data["csrf"]), tenant.name if tenant else row.tenant_id, row.name)

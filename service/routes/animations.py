@@ -97,10 +97,12 @@ async def create_animation(request: Request, response: Response, principal: Prin
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     op = "createAnimation"
     if ctype == "application/json":
-        try:
+        try:  # size and nesting are bounded before this (service.app.BodyLimits)
             body = await request.json()
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise Problem("malformed-json", "the request body is not valid JSON") from None
+        except RecursionError:  # only if the app runs without BodyLimits
+            raise Problem("json-too-deep", "the JSON body is nested too deeply") from None
         try:
             req = AnimationTextRequest.model_validate(body)
         except ValidationError as e:
@@ -110,14 +112,17 @@ async def create_animation(request: Request, response: Response, principal: Prin
         fp = idempotency.fingerprint(op, body)
         replay = await run_in_threadpool(idempotency.lookup, registry, principal.tenant_id, key, op, fp)
         if replay:
-            return await _replay_job(registry, principal, replay.resource_id)
+            return await _replayed(registry, principal, replay, response)
         style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
         job = Job(id=new_id("job"), tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
                   subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
                   webhook_url=webhook,
                   input={"source": "text", "text": req.text, "voice": req.voice, "subject_id": style.subject_id,
                          "style_version_id": style.id, "outputs": list(dict.fromkeys(req.outputs))})
-        await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
+        try:
+            await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
+        except idempotency.Replayed as e:  # a concurrent request with this key won
+            return await _replayed(registry, principal, e.replay, response)
     elif ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
         try:
             form = await request.form(max_files=1, max_fields=20)
@@ -135,7 +140,8 @@ async def create_animation(request: Request, response: Response, principal: Prin
         webhook = check_webhook_url(fields["webhook"], settings) if fields["webhook"] else None
         job = await run_in_threadpool(_create_from_upload, audio, fields, outputs, webhook, principal, registry,
                                       storage, settings, key, op)
-        if isinstance(job, JobEnvelope):
+        if isinstance(job, JobEnvelope):  # a replay
+            response.headers["Location"] = f"/v1/jobs/{job.id}"
             return job
     else:
         raise Problem("unsupported-media-type", "send multipart/form-data (an audio file) or application/json (text)")
@@ -182,23 +188,29 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
                      "style_version_id": style.id, "outputs": outputs, "duration_s": round(info.duration_s, 3)})
     try:
         _store_job(registry, job, artifact, principal, key, op, fp)
-    except Exception as e:
-        storage.delete_prefix(f"tenants/{principal.tenant_id}/jobs/{job_id}")
-        if idempotency.is_conflict(e):
-            replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
-            if replay:
-                with registry.session() as s:
-                    return render_job(s, scoped_get(s, Job, replay.resource_id, principal, "job"))
+    except idempotency.Replayed as e:  # a concurrent request with this key won: keep nothing of ours
+        storage.discard(f"tenants/{principal.tenant_id}/jobs/{job_id}")
+        with registry.session() as s:
+            return render_job(s, scoped_get(s, Job, e.replay.resource_id, principal, "job"))
+    except BaseException:
+        storage.discard(f"tenants/{principal.tenant_id}/jobs/{job_id}")
         raise
     return job
 
 
 def _store_job(registry, job: Job, artifact: Artifact | None, principal: Principal, key, op, fp) -> None:
-    with registry.session() as s:
+    """Job, its input artifact and the idempotency record in one transaction; raises
+    :class:`idempotency.Replayed` when a concurrent request with the key committed first."""
+    with idempotency.claim(registry, principal.tenant_id, key, op, fp, "job", job.id, 202) as s:
         s.add(job)
         if artifact is not None:
             s.add(artifact)
-        idempotency.record(s, principal.tenant_id, key, op, fp, "job", job.id, 202)
+
+
+async def _replayed(registry, principal: Principal, replay: idempotency.Replay, response: Response) -> JobEnvelope:
+    """The answer to a repeated Idempotency-Key: the job as it is now, with its Location."""
+    response.headers["Location"] = f"/v1/jobs/{replay.resource_id}"
+    return await _replay_job(registry, principal, replay.resource_id)
 
 
 async def _replay_job(registry, principal: Principal, job_id: str) -> JobEnvelope:

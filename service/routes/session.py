@@ -1,11 +1,12 @@
-"""``/v1/session``: exchange an API key for the dashboard's signed session cookie, and sign out."""
+"""``/v1/session``: exchange an API key for the dashboard's signed session cookie, and sign out (which
+revokes the session on the server: a copy of the cookie stops working too)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Response
+from fastapi import APIRouter, Depends, Request, Response
 from pydantic import BaseModel, Field
 
-from service.auth import Principal, authenticate, clear_session, issue_session, lookup_key
+from service.auth import Principal, authenticate, end_session, issue_session, lookup_key
 from service.deps import get_registry, get_settings
 from service.problems import Problem
 
@@ -35,8 +36,9 @@ def create_session(body: SessionIn, response: Response, registry=Depends(get_reg
 
 
 @router.delete("", operation_id="deleteSession", status_code=204, response_class=Response)
-def delete_session(principal: Principal = Depends(authenticate)) -> Response:
-    """Sign out (clears the cookie)."""
+def delete_session(request: Request, principal: Principal = Depends(authenticate)) -> Response:
+    """Sign out: the session is revoked on the server (every copy of its cookie is refused from now on,
+    by every API process) and the cookie is cleared."""
     response = Response(status_code=204)
-    clear_session(response)
+    end_session(request, response)
     return response

@@ -57,7 +57,7 @@ def create_subject(
         fp = idempotency.fingerprint(op, [up.sha256, name, transcript, preset, webhook])
         replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
         if replay:
-            return _replay(registry, principal, replay.resource_id)
+            return _replay(registry, principal, replay.resource_id, response)
         try:
             info = check_video(up.path, settings.enroll_min_seconds, settings.enroll_max_seconds)
         except InputMediaError as e:
@@ -71,7 +71,7 @@ def create_subject(
               input={"subject_id": subject_id, "video_artifact_id": artifact_id, "preset": preset,
                      "transcript": transcript, "name": name, "media": info.to_json()})
     try:
-        with registry.session() as s:
+        with idempotency.claim(registry, principal.tenant_id, key, op, fp, "subject", subject_id, 201) as s:
             s.add(Subject(id=subject_id, tenant_id=principal.tenant_id, name=name, preset=preset,
                           transcript=transcript))
             s.flush()
@@ -81,13 +81,11 @@ def create_subject(
             s.add(Recording(id=new_id("rec"), tenant_id=principal.tenant_id, subject_id=subject_id,
                             video_artifact_id=artifact_id, duration_s=info.duration_s, media=info.to_json()))
             s.add(job)
-            idempotency.record(s, principal.tenant_id, key, op, fp, "subject", subject_id, 201)
-    except Exception as e:
-        storage.delete_prefix(subject_prefix(principal.tenant_id, subject_id))
-        if idempotency.is_conflict(e):
-            replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
-            if replay:
-                return _replay(registry, principal, replay.resource_id)
+    except idempotency.Replayed as e:  # a concurrent request with this key won: keep nothing of ours
+        storage.discard(subject_prefix(principal.tenant_id, subject_id))
+        return _replay(registry, principal, e.replay.resource_id, response)
+    except BaseException:
+        storage.discard(subject_prefix(principal.tenant_id, subject_id))
         raise
     enqueue(celery, job)
     response.headers["Location"] = f"/v1/subjects/{subject_id}"
@@ -95,7 +93,9 @@ def create_subject(
         return SubjectCreated(subject=SubjectOut.of(s.get(Subject, subject_id)), job=render_job(s, s.get(Job, job_id)))
 
 
-def _replay(registry, principal: Principal, subject_id: str) -> SubjectCreated:
+def _replay(registry, principal: Principal, subject_id: str, response: Response) -> SubjectCreated:
+    """The answer to a repeated Idempotency-Key: the subject and its enroll job as they are now."""
+    response.headers["Location"] = f"/v1/subjects/{subject_id}"
     with registry.session() as s:
         subject = scoped_get(s, Subject, subject_id, principal, "subject")
         job = s.scalar(select(Job).where(Job.subject_id == subject_id, Job.kind == "enroll").order_by(Job.id))

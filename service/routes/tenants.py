@@ -10,9 +10,11 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from service import idempotency
-from service.auth import Principal, create_key, create_tenant, require, require_admin
+from service.auth import (ADMIN_SCOPES, DEFAULT_SCOPES, Principal, generate_key, hash_key, require,
+                          require_admin)
 from service.deps import get_registry, get_settings
 from service.problems import Problem
+from service.registry.ids import new_id
 from service.registry.models import ApiKey, Tenant, utcnow
 from service.schemas.common import PROBLEM_RESPONSES
 from service.webhooks import tenant_secret
@@ -68,20 +70,39 @@ def _key_out(row: ApiKey, cls=KeyOut, **extra):
                last_used_at=row.last_used_at, **extra)
 
 
+def _new_key(tenant_id: str, name: str, is_admin: bool = False) -> tuple[str, ApiKey]:
+    """A fresh API key row (not yet added to a session) and its secret, shown once and stored hashed."""
+    secret = generate_key()
+    row = ApiKey(id=new_id("key"), tenant_id=tenant_id, name=name, key_hash=hash_key(secret), prefix=secret[:12],
+                 scopes=list(ADMIN_SCOPES if is_admin else DEFAULT_SCOPES), is_admin=is_admin, created_at=utcnow())
+    return secret, row
+
+
+def _already_created(replay: idempotency.Replay) -> Problem:
+    """409 for a replayed key-creating request: the secret was shown once and is not stored, so the
+    answer cannot be repeated; ``resource_id`` names what the first request created."""
+    return Problem("conflict", f"this {replay.resource_type.replace('_', ' ')} was already created with this "
+                               "Idempotency-Key; its key secret is shown only once",
+                   resource_type=replay.resource_type, resource_id=replay.resource_id)
+
+
 @router.post("/tenants", operation_id="createTenant", status_code=201, response_model=TenantCreated)
 def create_tenant_route(body: TenantIn, principal: Principal = Depends(require_admin), registry=Depends(get_registry),
                         idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None
                         ) -> TenantCreated:
     """Create a tenant and its first API key (admin)."""
+    # tenant, key and idempotency record commit in one transaction (idempotency.claim)
     key = idempotency.check_key(idempotency_key)
     fp = idempotency.fingerprint("createTenant", body.model_dump())
-    if idempotency.lookup(registry, principal.tenant_id, key, "createTenant", fp):
-        raise Problem("conflict", "this tenant was already created with this Idempotency-Key; "
-                                  "its key secret is shown only once")
-    tenant = create_tenant(registry, body.name)
-    secret, row = create_key(registry, tenant.id, "first key")
-    with registry.session() as s:
-        idempotency.record(s, principal.tenant_id, key, "createTenant", fp, "tenant", tenant.id, 201)
+    tenant = Tenant(id=new_id("ten"), name=body.name, created_at=utcnow())
+    secret, row = _new_key(tenant.id, "first key")
+    try:
+        with idempotency.claim(registry, principal.tenant_id, key, "createTenant", fp, "tenant", tenant.id, 201) as s:
+            s.add(tenant)
+            s.flush()
+            s.add(row)
+    except idempotency.Replayed as e:
+        raise _already_created(e.replay) from None
     return TenantCreated(tenant=TenantOut(id=tenant.id, name=tenant.name, created_at=tenant.created_at),
                          key=_key_out(row, KeyCreated, secret=secret))
 
@@ -99,16 +120,17 @@ def create_key_route(tenant_id: str, body: KeyIn, principal: Principal = Depends
                      idempotency_key: Annotated[str | None, Header(alias="Idempotency-Key")] = None) -> KeyCreated:
     """Create another API key for a tenant (admin). A replayed Idempotency-Key answers 409: the secret
     is shown only once and never stored."""
+    # key and idempotency record commit in one transaction (idempotency.claim)
     key = idempotency.check_key(idempotency_key)
     fp = idempotency.fingerprint("createApiKey", [tenant_id, body.model_dump()])
-    if idempotency.lookup(registry, principal.tenant_id, key, "createApiKey", fp):
-        raise Problem("conflict", "this key was already created with this Idempotency-Key")
-    with registry.session() as s:
-        if s.get(Tenant, tenant_id[:40]) is None:
-            raise Problem("not-found", f"no tenant {tenant_id!r}")
-    secret, row = create_key(registry, tenant_id, body.name, is_admin=body.admin)
-    with registry.session() as s:
-        idempotency.record(s, principal.tenant_id, key, "createApiKey", fp, "api_key", row.id, 201)
+    secret, row = _new_key(tenant_id[:40], body.name, is_admin=body.admin)
+    try:
+        with idempotency.claim(registry, principal.tenant_id, key, "createApiKey", fp, "api_key", row.id, 201) as s:
+            if s.get(Tenant, tenant_id[:40]) is None:
+                raise Problem("not-found", f"no tenant {tenant_id!r}")
+            s.add(row)
+    except idempotency.Replayed as e:
+        raise _already_created(e.replay) from None
     return _key_out(row, KeyCreated, secret=secret)
 
 

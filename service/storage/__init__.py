@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from urllib.parse import urlparse
 
-from service.storage.base import Storage, StoredObject, TooLarge
+from service.storage.base import Storage, StorageUnavailable, StoredObject, TooLarge
 
-__all__ = ["Storage", "StoredObject", "TooLarge", "open_storage"]
+__all__ = ["Storage", "StorageUnavailable", "StoredObject", "TooLarge", "open_storage"]
 
 
 def open_storage(url: str) -> Storage:

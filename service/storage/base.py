@@ -4,16 +4,28 @@ from __future__ import annotations
 
 import abc
 import hashlib
+import io
+import logging
+import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
+log = logging.getLogger(__name__)
+
 CHUNK = 1024 * 1024
+PROBE_PREFIX = ".probe"
+"""Keys of readiness write probes (written and deleted at once)."""
 
 
 class TooLarge(Exception):
     """The stream passed the byte limit."""
+
+
+class StorageUnavailable(OSError):
+    """The store cannot be written (read-only or full disk, a missing folder, S3 unreachable or refusing):
+    an outage to retry later, not a bad request. The API answers 503 ``storage-unavailable``."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +72,21 @@ class Storage(abc.ABC):
     def local_path(self, key: str) -> Path | None:
         """A local path for ``key`` when the store is a local folder, else None."""
         return None
+
+    def discard(self, prefix: str) -> None:
+        """:meth:`delete_prefix` for cleanup paths: a failure is logged, never raised, so it cannot hide
+        the error being handled."""
+        try:
+            self.delete_prefix(prefix)
+        except Exception:  # noqa: BLE001 - best effort by design
+            log.warning("could not delete %s from the artifact store", prefix, exc_info=True)
+
+    def probe_write(self) -> None:
+        """Write and delete a tiny object under ``.probe/``; raises :class:`StorageUnavailable` when the
+        store cannot be written (readiness)."""
+        key = f"{PROBE_PREFIX}/{uuid.uuid4().hex}"
+        self.put_stream(key, io.BytesIO(b"psfa write probe\n"))
+        self.delete_prefix(key)
 
     def put_dir(self, prefix: str, folder: Path) -> list[StoredObject]:
         """Upload every file of ``folder`` under ``prefix/<relative path>``."""

@@ -10,7 +10,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-from service.storage.base import CHUNK, Storage, StoredObject, hashing_chunks
+from service.storage.base import CHUNK, Storage, StorageUnavailable, StoredObject, hashing_chunks
+
+
+def _unavailable(action: str, key: str, exc: OSError) -> StorageUnavailable:
+    """The outage for a failed write, naming the OS reason but not the local path."""
+    return StorageUnavailable(f"cannot {action} {key!r} in the artifact store: {exc.strerror or type(exc).__name__}")
 
 
 class LocalStorage(Storage):
@@ -25,7 +30,15 @@ class LocalStorage(Storage):
         return path
 
     def put_stream(self, key: str, stream: BinaryIO, limit: int | None = None) -> StoredObject:
+        """Write atomically (temp file, fsync, rename); an OS error is a :class:`StorageUnavailable`."""
         target = self._path(key)
+        try:
+            return self._write(key, target, stream, limit)
+        except OSError as e:
+            raise _unavailable("write", key, e) from e
+
+    def _write(self, key: str, target: Path, stream: BinaryIO, limit: int | None) -> StoredObject:
+        """The write itself; OS errors pass up to :meth:`put_stream`."""
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex}.part")
         digest = hashlib.sha256()
@@ -62,13 +75,16 @@ class LocalStorage(Storage):
 
     def delete_prefix(self, prefix: str) -> int:
         path = self._path(prefix)
-        if path.is_file():
-            path.unlink()
-            return 1
-        if path.is_dir():
-            n = sum(1 for p in path.rglob("*") if p.is_file())
-            shutil.rmtree(path)
-            return n
+        try:
+            if path.is_file():
+                path.unlink()
+                return 1
+            if path.is_dir():
+                n = sum(1 for p in path.rglob("*") if p.is_file())
+                shutil.rmtree(path)
+                return n
+        except OSError as e:
+            raise _unavailable("delete", prefix, e) from e
         return 0
 
     def download_to(self, key: str, path: Path) -> Path:

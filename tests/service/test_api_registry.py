@@ -9,10 +9,17 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import create_engine, text
 
-from service.registry.db import Registry
+from service.registry.db import MIGRATIONS_DIR, Registry
 from service.registry.models import Base
 
 PG_URL = "postgresql://postgres@127.0.0.1:5432/test"
+
+
+def _head() -> str:
+    """The one head revision of the migration scripts (raises if the history has branched)."""
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory(str(MIGRATIONS_DIR)).get_current_head()
 
 
 def _diff(registry: Registry) -> list:
@@ -25,6 +32,8 @@ def test_sqlite_migrations_match_models(tmp_path) -> None:
     reg.upgrade()
     reg.upgrade()  # idempotent
     assert _diff(reg) == []
+    with reg.session() as s:  # one linear history, fully applied
+        assert s.execute(text("SELECT version_num FROM alembic_version")).scalar() == _head()
     reg.dispose()
 
 
@@ -45,7 +54,7 @@ def test_postgresql_migrations_match_models() -> None:
         reg.upgrade()
         assert _diff(reg) == []
         with reg.session() as s:
-            assert s.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0001"
+            assert s.execute(text("SELECT version_num FROM alembic_version")).scalar() == _head()
         reg.dispose()
     finally:
         with admin.connect() as c:
