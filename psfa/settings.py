@@ -51,6 +51,13 @@ class Settings(BaseSettings):
     """Largest JSON (or other non-upload) request body in bytes, counted as it arrives (413 past it)."""
     max_json_depth: int = Field(default=64, ge=2, le=1000)
     """Deepest nesting of arrays and objects accepted in a JSON body (400 ``json-too-deep`` past it)."""
+    body_idle_timeout_s: float = Field(default=30.0, gt=0)
+    """Longest wait for the next piece of a request body still arriving (408 ``request-timeout`` past it)."""
+    body_min_rate_bytes_s: float = Field(default=1024.0, ge=0)
+    """Slowest average rate of a request body, in bytes/s, once ``body_rate_grace_s`` passed (408 below
+    it: a slow-loris client holds a connection for about ``body_rate_grace_s + body_idle_timeout_s`` at
+    most); 0: no rate check."""
+    body_rate_grace_s: float = Field(default=10.0, ge=0)
     enroll_min_seconds: float = Field(default=20.0, gt=0)
     enroll_max_seconds: float = Field(default=180.0, gt=0)
     animate_max_seconds: float = Field(default=600.0, gt=0)
@@ -88,6 +95,31 @@ class Settings(BaseSettings):
     """``python -m service`` also starts one worker subprocess (both queues)."""
     inference_precision: Literal["auto", "fp32", "bf16"] = "auto"
     """The audio encoder's arithmetic when animating (``auto``: bf16 on CPUs with AMX, else fp32)."""
+
+    # Latency (docs/api.md "Latency", docs/benchmarks/service.md) ------------------------------------
+    api_workers: int = Field(default=1, ge=1, le=64)
+    """API processes of ``python -m service`` (uvicorn workers sharing one port). 1 measured best on
+    the 2-core project machine, where the embedded worker and the clients share the cores."""
+    access_log: bool | None = None
+    """uvicorn's per-request access log; None: only with ``PSFA_LOG_LEVEL=DEBUG``."""
+    poll_fast_path: bool = True
+    """Answer ``GET /v1/jobs/{id}`` with a recently validated key before routing (service/poll.py)."""
+    fast_animate_max_s: float = Field(default=30.0, ge=0)
+    """Animations of audio up to this long, with outputs among ``fast_animate_outputs``, run in the API
+    process when one of its ``fast_animate_slots`` is free (0: never; the queue otherwise)."""
+    fast_animate_outputs: list[str] = Field(default_factory=lambda: ["npz", "arkit"])
+    fast_animate_slots: int = Field(default=1, ge=0)
+    """Animations the API process runs at once on its own (the rest go to the queue)."""
+    warm_models: bool = True
+    """Load the base model, its featurizer and the current style versions when a worker (or the API's
+    fast path) starts, so no request pays for loading them."""
+    warm_styles: int = Field(default=4, ge=0)
+    """How many current style versions (most recent first) are loaded at start."""
+    model_cache_size: int = Field(default=6, ge=1)
+    """Loaded checkpoints and featurizers kept per process (least recently used dropped)."""
+    inference_threads: int = Field(default=1, ge=0)
+    """torch threads of an animation's network (0: torch's default). One thread measured 6-8x faster
+    than two on the busy 2-core project machine (oversubscribed cores) and about as fast when quiet."""
 
     @model_validator(mode="after")
     def _check(self) -> "Settings":

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import uvicorn
 from pydantic import ValidationError
@@ -27,9 +28,15 @@ from psfa.settings import Settings, get_settings
 from service.app import create_app
 from service.auth import bootstrap_dev_keys
 from service.registry.db import Registry
-from service.supervisor import WorkerSupervisor, expire_leases_of
+from service.supervisor import SupervisorStateFile, WorkerSupervisor, expire_leases_of
 
 log = logging.getLogger("service")
+
+#: seconds a stop (Ctrl-C, SIGTERM) waits for requests in flight before closing their connections
+GRACEFUL_SHUTDOWN_S = 30
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+#: set by a parent that supervises the embedded worker (its pid), for its API processes
+_SUPERVISED_ENV = "PSFA_INTERNAL_SUPERVISOR_PID"
 
 
 def _die_with_parent() -> Callable[[], object] | None:
@@ -65,12 +72,58 @@ def load_settings(parser: argparse.ArgumentParser) -> Settings:
         parser.exit(2, "python -m service: invalid settings:\n  " + "\n  ".join(lines) + "\n")
 
 
-def supervise_worker(settings: Settings, registry: Registry) -> WorkerSupervisor:
-    """Start the embedded worker under a :class:`WorkerSupervisor` that restarts it when it dies."""
+def supervise_worker(settings: Settings, registry: Registry, state_file: Path | None = None) -> WorkerSupervisor:
+    """Start the embedded worker under a :class:`WorkerSupervisor` that restarts it when it dies (its
+    state also written to ``state_file`` for API processes other than this one)."""
     supervisor = WorkerSupervisor(lambda: start_worker(settings.worker_concurrency),
-                                  on_exit=lambda pid: expire_leases_of(registry, pid))
+                                  on_exit=lambda pid: expire_leases_of(registry, pid), state_file=state_file)
     supervisor.start()
     return supervisor
+
+
+def supervisor_state_file(settings: Settings) -> Path:
+    """Where the supervisor of ``python -m service`` writes its state for its API processes."""
+    return settings.data_dir / "run" / "embedded-worker.json"
+
+
+def access_log(settings: Settings) -> bool:
+    """uvicorn's per-request access log: ``PSFA_ACCESS_LOG``, else only at ``PSFA_LOG_LEVEL=DEBUG``."""
+    return settings.access_log if settings.access_log is not None else settings.log_level.upper() == "DEBUG"
+
+
+def served_app(settings: Settings):
+    """The app of a serving process: :func:`create_app` (migrations done by the parent) whose fast
+    path for short animations loads its models when the server starts."""
+    app = create_app(settings, migrate=False)
+    if app.state.fast_animate is not None:
+        app.router.add_event_handler("startup", app.state.fast_animate.start)
+    return app
+
+
+def api_process_app():
+    """The app factory of each API process when ``PSFA_API_WORKERS`` > 1 (uvicorn imports
+    ``service.__main__:api_process_app`` in every process it starts). The embedded worker's state
+    comes from the parent's supervisor through :func:`supervisor_state_file`."""
+    settings = get_settings()
+    logging.basicConfig(level=settings.log_level, format=LOG_FORMAT)
+    app = served_app(settings)
+    app.state.worker_supervisor = None
+    if os.environ.get(_SUPERVISED_ENV) == str(os.getppid()):
+        app.state.worker_supervisor = SupervisorStateFile(supervisor_state_file(settings), os.getppid())
+    return app
+
+
+def serve(settings: Settings, app) -> None:
+    """uvicorn: this process serves ``app``, or ``PSFA_API_WORKERS`` processes each serve their own
+    (:func:`api_process_app`) on the same socket."""
+    # request bodies are paced by the app (service.app.BodyLimits: 408 for a slow loris); a stop
+    # waits this long for open requests (a slow download, say) before it closes their connections
+    options = dict(host=settings.host, port=settings.port, log_level=settings.log_level.lower(),
+                   timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, access_log=access_log(settings))
+    if settings.api_workers > 1:
+        uvicorn.run("service.__main__:api_process_app", factory=True, workers=settings.api_workers, **options)
+    else:
+        uvicorn.run(app, **options)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -85,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
     ck.add_argument("--admin", action="store_true")
     args = parser.parse_args(argv)
     settings = load_settings(parser)
-    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=settings.log_level, format=LOG_FORMAT)
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     registry = Registry(settings.resolved_database_url)
     registry.upgrade()
@@ -114,13 +167,17 @@ def main(argv: list[str] | None = None) -> None:
             f"  API:       http://{settings.host}:{settings.port}/v1   (docs: /docs)\n"
             f"  Dashboard: http://{settings.host}:{settings.port}/dashboard\n\n")
         sys.stdout.flush()
-    app = create_app(settings, migrate=False)
+    several = settings.api_workers > 1
+    app = served_app(settings) if not several else None
     supervisor = None
     if not args.no_worker and settings.embedded_worker:
-        supervisor = supervise_worker(settings, app.state.registry)
-    app.state.worker_supervisor = supervisor
+        registry = app.state.registry if app is not None else Registry(settings.resolved_database_url)
+        supervisor = supervise_worker(settings, registry, supervisor_state_file(settings) if several else None)
+        os.environ[_SUPERVISED_ENV] = str(os.getpid())  # the API processes read its state file
+    if app is not None:
+        app.state.worker_supervisor = supervisor
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level.lower())
+        serve(settings, app)
     finally:
         if supervisor is not None:
             supervisor.stop()

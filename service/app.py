@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import re
 from array import array
+from dataclasses import dataclass
 from itertools import accumulate
 
 from fastapi import FastAPI
@@ -43,8 +45,43 @@ def json_depth(body: bytes) -> int:
     return max(accumulate(array("b", steps)), default=0)
 
 
-class BodyTooLarge(Exception):
-    """Raised from a wrapped ``receive`` once the request body passes its limit."""
+class BodyRefused(Exception):
+    """Raised from a wrapped ``receive`` when the request body is refused while it arrives; answered
+    with the problem ``code`` and ``Connection: close`` (the rest of the body is never read)."""
+
+    code = "bad-request"
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+
+class BodyTooLarge(BodyRefused):
+    """The request body passed its byte limit (413)."""
+
+    code = "payload-too-large"
+
+
+class BodyTooSlow(BodyRefused):
+    """The request body stalled or trickles in below the minimum rate: a slow-loris client (408)."""
+
+    code = "request-timeout"
+
+
+@dataclass(frozen=True)
+class BodyPace:
+    """How slowly a request body may arrive. ``idle_s``: the longest wait for its next piece;
+    ``min_rate``: the slowest average rate in bytes/s once ``grace_s`` passed since the app started
+    reading it (0: no rate check). A body slower than that holds a connection for at most about
+    ``grace_s + idle_s`` seconds."""
+
+    idle_s: float = 30.0
+    min_rate: float = 1024.0
+    grace_s: float = 10.0
+
+    def describe(self) -> str:
+        rate = f" or arrive slower than {self.min_rate:g} bytes/s after {self.grace_s:g} s" if self.min_rate else ""
+        return f"the request body stalled for {self.idle_s:g} s{rate}"
 
 
 def _header(scope: Scope, name: bytes) -> bytes | None:
@@ -52,6 +89,15 @@ def _header(scope: Scope, name: bytes) -> bytes | None:
         if key == name:
             return value
     return None
+
+
+def _bodiless(scope: Scope) -> bool:
+    """True when the request has no body: neither ``Transfer-Encoding`` nor a non-zero
+    ``Content-Length`` (HTTP/1.1 framing), as for nearly every GET."""
+    for key, value in scope["headers"]:
+        if key == b"transfer-encoding" or (key == b"content-length" and value != b"0"):
+            return False
+    return True
 
 
 def _media_type(scope: Scope) -> str:
@@ -68,26 +114,45 @@ def _size_text(n: int) -> str:
     return f"{n // (1024 * 1024)} MB" if n % (1024 * 1024) == 0 else f"{n / 1024:.0f} KB"
 
 
-def _limited(receive: Receive, limit: int) -> Receive:
-    """``receive`` that counts body bytes as they arrive and raises BodyTooLarge past ``limit``."""
+def _limited(receive: Receive, limit: int, detail: str, pace: BodyPace) -> Receive:
+    """``receive`` that counts body bytes as they arrive and raises BodyTooLarge past ``limit``, and
+    BodyTooSlow when the next piece does not come within ``pace`` (a stalled or trickling body). Once
+    the body is complete it defers to the server without a timeout (waiting for a disconnect is fine)."""
     count = 0
+    start: float | None = None
+    done = False
+    refused: BodyRefused | None = None
 
     async def _receive() -> Message:
-        nonlocal count
-        if count > limit:  # refused already: never read another byte
-            raise BodyTooLarge(f"the body passed {limit} bytes")
-        message = await receive()
+        nonlocal count, start, done, refused
+        if refused is not None:  # refused already: never read another byte
+            raise refused
+        if done:
+            return await receive()
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        start = now if start is None else start
+        timeout = pace.idle_s
+        if pace.min_rate:  # the next piece must come before the average rate falls below min_rate
+            timeout = min(timeout, max(0.01, start + pace.grace_s + count / pace.min_rate - now))
+        try:
+            message = await asyncio.wait_for(receive(), timeout)
+        except asyncio.TimeoutError:
+            refused = BodyTooSlow(f"{pace.describe()} ({count} bytes in {loop.time() - start:.1f} s)")
+            raise refused from None
         if message["type"] == "http.request":
             count += len(message.get("body", b""))
             if count > limit:
-                raise BodyTooLarge(f"the body passed {limit} bytes")
+                refused = BodyTooLarge(detail)
+                raise refused
+            done = not message.get("more_body", False)
         return message
 
     return _receive
 
 
 async def _read_body(receive: Receive) -> bytes:
-    """The whole request body from ``receive`` (a limited one: raises BodyTooLarge past its limit)."""
+    """The whole request body from ``receive`` (a limited one: raises BodyRefused past its limits)."""
     chunks = []
     while True:
         message = await receive()
@@ -116,14 +181,18 @@ class BodyLimits:
     """Bound every request body as it arrives, with or without Content-Length (chunked): multipart
     bodies of the UPLOAD_ROUTES to ``upload_bytes`` (+ multipart slack), all others to ``json_bytes``.
     Past the limit the answer is 413 ``payload-too-large`` with ``Connection: close`` and nothing more
-    is read. JSON bodies (small) are read whole first and refused with 400 ``json-too-deep`` when nested
-    deeper than ``json_depth``, so no parser in the app recurses on them."""
+    is read. A body that stalls or trickles in slower than ``pace`` (slow loris) gets 408
+    ``request-timeout`` the same way, so it holds its connection for a bounded time (the event loop
+    serves other requests meanwhile). JSON bodies (small) are read whole first and refused with 400
+    ``json-too-deep`` when nested deeper than ``json_depth``, so no parser in the app recurses on them."""
 
-    def __init__(self, app: ASGIApp, upload_bytes: int, json_bytes: int, json_depth: int) -> None:
+    def __init__(self, app: ASGIApp, upload_bytes: int, json_bytes: int, json_depth: int,
+                 pace: BodyPace | None = None) -> None:
         self.app = app
         self.upload_bytes = upload_bytes
         self.json_bytes = json_bytes
         self.json_depth = json_depth
+        self.pace = pace or BodyPace()
 
     def _limit(self, scope: Scope, media_type: str) -> tuple[int, str]:
         """(limit in bytes, 413 detail) for this request."""
@@ -133,7 +202,7 @@ class BodyLimits:
                                  f"{_size_text(self.json_bytes)}")
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or _bodiless(scope):  # nothing to bound (a GET, a poll): no wrapping
             await self.app(scope, receive, send)
             return
         media_type = _media_type(scope)
@@ -142,12 +211,12 @@ class BodyLimits:
         if declared is not None and declared.isdigit() and int(declared) > limit:
             await _answer(scope, send, "payload-too-large", detail, close=True)
             return
-        receive = _limited(receive, limit)
+        receive = _limited(receive, limit, detail, self.pace)
         if _is_json(media_type) and (declared not in (None, b"0") or _header(scope, b"transfer-encoding")):
             try:
                 body = await _read_body(receive)
-            except BodyTooLarge:
-                await _answer(scope, send, "payload-too-large", detail, close=True)
+            except BodyRefused as e:
+                await _answer(scope, send, e.code, e.detail, close=True)
                 return
             except ClientDisconnect:
                 return
@@ -157,38 +226,41 @@ class BodyLimits:
                               f"JSON bodies may nest arrays and objects at most {self.json_depth} deep")
                 return
             receive = _replay(body, receive)
-        await self._call_streaming(scope, receive, send, detail)
+        await self._call_streaming(scope, receive, send)
 
-    async def _call_streaming(self, scope: Scope, receive: Receive, send: Send, detail: str) -> None:
-        """Run the app; once ``receive`` raised BodyTooLarge, drop whatever the app answers and send 413."""
-        state = {"exceeded": False, "started": False}
+    async def _call_streaming(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Run the app; once ``receive`` raised BodyRefused, drop whatever the app answers and send the
+        refusal (413 or 408)."""
+        state: dict = {"refused": None, "started": False}
 
         async def _receive() -> Message:
             try:
                 return await receive()
-            except BodyTooLarge:
-                state["exceeded"] = True
+            except BodyRefused as e:
+                state["refused"] = e
                 raise
 
         async def _send(message: Message) -> None:
-            if state["exceeded"]:
-                return  # the app's answer to a cut-off body (a parse error) is replaced by the 413
+            if state["refused"] is not None:
+                return  # the app's answer to a cut-off body (a parse error) is replaced by the refusal
             if message["type"] == "http.response.start":
                 state["started"] = True
             await send(message)
 
         try:
             await self.app(scope, _receive, _send)
-        except BodyTooLarge:
-            state["exceeded"] = True
+        except BodyRefused as e:
+            state["refused"] = e
         except Exception:
-            if not state["exceeded"]:
+            if state["refused"] is None:
                 raise
-            log.debug("error after the body limit on %s %s", scope["method"], scope["path"], exc_info=True)
-        if state["exceeded"]:
+            log.debug("error after the body was refused on %s %s", scope["method"], scope["path"], exc_info=True)
+        refused = state["refused"]
+        if refused is not None:
             if state["started"]:
-                raise BodyTooLarge("the body passed its limit after the response started")
-            await _answer(scope, send, "payload-too-large", detail, close=True)
+                raise type(refused)(f"{refused.detail} after the response started")
+            log.info("refused the body of %s %s: %s", scope["method"], scope["path"], refused.detail)
+            await _answer(scope, send, refused.code, refused.detail, close=True)
 
 
 async def _answer(scope: Scope, send: Send, code: str, detail: str, close: bool = False) -> None:
@@ -251,9 +323,20 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     app.state.storage = open_storage(settings.resolved_storage_url)
     app.state.celery = create_celery_app(settings)
     app.state.key_cache = KeyCache(settings.auth_cache_s)
+    app.state.fast_animate = None
+    if settings.fast_animate_slots and settings.fast_animate_max_s:  # started by the serving process
+        from service.fast_animate import FastAnimator
+
+        app.state.fast_animate = FastAnimator(settings, registry, app.state.storage, app.state.celery)
     problems.install(app)
+    if settings.poll_fast_path:  # innermost of ours: a poll it answers is still covered by the two below
+        from service.poll import PollFastPath
+
+        app.add_middleware(PollFastPath, registry=registry, key_cache=app.state.key_cache)
     app.add_middleware(BodyLimits, upload_bytes=settings.max_upload_bytes, json_bytes=settings.max_json_bytes,
-                       json_depth=settings.max_json_depth)
+                       json_depth=settings.max_json_depth,
+                       pace=BodyPace(settings.body_idle_timeout_s, settings.body_min_rate_bytes_s,
+                                     settings.body_rate_grace_s))
     app.add_middleware(ProblemOnError)  # outermost of ours: also covers BodyLimits
 
     from service.routes import animations, artifacts, health, jobs, session, subjects, tenants
@@ -269,6 +352,8 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
 
     @app.on_event("shutdown")
     def _dispose() -> None:
+        if app.state.fast_animate is not None:
+            app.state.fast_animate.stop()  # animations in flight finish first
         registry.dispose()
 
     return app

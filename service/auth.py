@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 from fastapi import Depends, Request, Response
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+from starlette.concurrency import run_in_threadpool
 from itsdangerous import BadSignature, URLSafeTimedSerializer
 from sqlalchemy import delete, select
 
@@ -230,33 +231,60 @@ _SESSION_REFUSALS = {"expired": "the session expired; sign in again",
                      "key-revoked": "the session's key was revoked"}
 
 
+_NO_CREDENTIALS = "send an API key: Authorization: Bearer psfa_... or X-API-Key"
+
+
 def _unauthorized(detail: str) -> Problem:
     return Problem("unauthorized", detail, headers={"WWW-Authenticate": 'Bearer realm="psfa"'})
 
 
-def authenticate(
+def cached_principal(request: Request, secret: str) -> Principal | None:
+    """The principal of an API key validated within ``PSFA_AUTH_CACHE_S`` by this process, else None."""
+    cache: KeyCache | None = getattr(request.app.state, "key_cache", None)
+    return cache.get(hash_key(secret.strip())) if cache is not None else None
+
+
+def _key_principal(request: Request, secret: str) -> Principal:
+    """The principal of an API key: from the cache, else from the registry (then cached); 401 if none."""
+    registry: Registry = request.app.state.registry
+    cache: KeyCache | None = getattr(request.app.state, "key_cache", None)
+    digest = hash_key(secret)
+    cached = cache.get(digest) if cache is not None else None
+    if cached is not None:
+        return cached
+    row = lookup_key(registry, secret)
+    if row is None:
+        raise _unauthorized("the API key is not valid")
+    principal = _principal(row, "key")
+    if cache is not None:
+        cache.put(digest, principal)
+    return principal
+
+
+async def authenticate(
     request: Request,
     bearer: HTTPAuthorizationCredentials | None = Depends(_bearer),
     api_key: str | None = Depends(_api_key_header),
 ) -> Principal:
-    """The FastAPI dependency every /v1 route uses: API key header first, then the session cookie."""
-    registry: Registry = request.app.state.registry
-    settings: Settings = request.app.state.settings
+    """The FastAPI dependency every /v1 route uses: API key header first, then the session cookie.
+    A key validated recently (:class:`KeyCache`) is answered on the event loop; registry lookups run in
+    the thread pool."""
     secret = (bearer.credentials if bearer else None) or api_key
     if secret:
         secret = secret.strip()
-        cache: KeyCache | None = getattr(request.app.state, "key_cache", None)
-        digest = hash_key(secret)
-        cached = cache.get(digest) if cache is not None else None
+        cached = cached_principal(request, secret)
         if cached is not None:
             return cached
-        row = lookup_key(registry, secret)
-        if row is None:
-            raise _unauthorized("the API key is not valid")
-        principal = _principal(row, "key")
-        if cache is not None:
-            cache.put(digest, principal)
-        return principal
+        return await run_in_threadpool(_key_principal, request, secret)
+    if request.cookies.get(SESSION_COOKIE):
+        return await run_in_threadpool(_cookie_principal, request)
+    raise _unauthorized(_NO_CREDENTIALS)
+
+
+def _cookie_principal(request: Request) -> Principal:
+    """The principal of the request's session cookie (and its CSRF check), or 401."""
+    registry: Registry = request.app.state.registry
+    settings: Settings = request.app.state.settings
     cookie = request.cookies.get(SESSION_COOKIE)
     if cookie:
         check = load_session(registry, cookie, settings)
@@ -268,7 +296,7 @@ def authenticate(
             if not sent or not hmac.compare_digest(sent, str(data["csrf"])):
                 raise Problem("csrf-failed", f"send the session's CSRF token in {CSRF_HEADER}")
         return _principal(row, "session")
-    raise _unauthorized("send an API key: Authorization: Bearer psfa_... or X-API-Key")
+    raise _unauthorized(_NO_CREDENTIALS)
 
 
 def require(scope: str):
@@ -282,7 +310,7 @@ def require(scope: str):
     return _dep
 
 
-def require_admin(principal: Principal = Depends(authenticate)) -> Principal:
+async def require_admin(principal: Principal = Depends(authenticate)) -> Principal:
     if not principal.is_admin:
         raise Problem("forbidden", "admin keys only")
     return principal

@@ -294,7 +294,15 @@ def run(out_dir: Path, quick: bool) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m service.bench")
+    argv = sys.argv[1:] if argv is None else argv
+    if "--latency" in argv:  # the latency suite of issue 19 (service/bench_latency.py), its own options
+        from service import bench_latency
+
+        bench_latency.main([a for a in argv if a != "--latency"])
+        return
+    p = argparse.ArgumentParser(prog="python -m service.bench",
+                                epilog="--latency: the latency suite instead (python -m service.bench --latency "
+                                       "OUT --help: service/bench_latency.py)")
     p.add_argument("out_dir", type=Path)
     p.add_argument("--quick", action="store_true")
     a = p.parse_args(argv)

@@ -1,4 +1,7 @@
-"""Request-scoped access to what ``create_app`` put on ``app.state`` (no globals)."""
+"""Request-scoped access to what ``create_app`` put on ``app.state`` (no globals).
+
+They are ``async``: FastAPI runs a plain ``def`` dependency in the thread pool, a hop (a lock, a thread
+wake-up and a callback into the event loop) that costs more than the attribute read itself."""
 
 from __future__ import annotations
 
@@ -10,17 +13,17 @@ from service.registry.db import Registry
 from service.storage import Storage
 
 
-def get_registry(request: Request) -> Registry:
+async def get_registry(request: Request) -> Registry:
     return request.app.state.registry
 
 
-def get_storage(request: Request) -> Storage:
+async def get_storage(request: Request) -> Storage:
     return request.app.state.storage
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_celery(request: Request) -> Celery:
+async def get_celery(request: Request) -> Celery:
     return request.app.state.celery

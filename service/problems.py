@@ -39,6 +39,7 @@ PROBLEMS: dict[str, tuple[int, str]] = {
     "method-not-allowed": (405, "Method not allowed"),
     "not-acceptable": (406, "Not acceptable"),
     "conflict": (409, "Conflict"),
+    "request-timeout": (408, "Request body too slow"),
     "payload-too-large": (413, "Upload too large"),
     "range-not-satisfiable": (416, "Range not satisfiable"),
     "idempotency-key-reused": (422, "Idempotency-Key reused with another request"),

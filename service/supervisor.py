@@ -8,12 +8,15 @@ and starts a new worker after an exponential backoff: ``backoff_min_s`` doubling
 ``backoff_max_s``, back to ``backoff_min_s`` once a worker stayed up ``stable_after_s``.
 
 Its state (:meth:`WorkerSupervisor.status`) is shown by ``GET /v1/health`` and on the admin overview
-(``app.state.worker_supervisor``).
+(``app.state.worker_supervisor``). With several API processes (``PSFA_API_WORKERS``) the supervisor
+lives in the parent, which serves no request: it also writes its state to ``state_file`` on every
+change, and each API process reads it from there (:class:`SupervisorStateFile`).
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import json
 import logging
 import os
 import signal
@@ -22,6 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 from sqlalchemy import select, update
 
@@ -74,6 +78,35 @@ def expire_leases_of(registry: Registry, worker_pid: int) -> list[str]:
     return ids
 
 
+def write_state_file(path: Path, state: dict) -> None:
+    """Write the supervisor's state for the API processes, atomically, with this (their parent's) pid."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"owner_pid": os.getpid(), "state": state}))
+        os.replace(tmp, path)
+    except OSError:
+        log.warning("could not write the supervisor state to %s", path, exc_info=True)
+
+
+class SupervisorStateFile:
+    """The supervisor's state as an API process sees it (``status()`` as :class:`WorkerSupervisor`'s):
+    read from the file its parent writes; ``unknown`` while the file is missing or another process's."""
+
+    def __init__(self, path: Path, owner_pid: int) -> None:
+        self.path = path
+        self.owner_pid = owner_pid
+
+    def status(self) -> dict:
+        try:
+            data = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            data = None
+        if not isinstance(data, dict) or data.get("owner_pid") != self.owner_pid:
+            return asdict(replace(SupervisorState(), state="unknown"))
+        return dict(data["state"])
+
+
 def kill_group(proc: subprocess.Popen) -> None:
     """SIGKILL what is left of a dead worker's process group (it was started in its own session)."""
     try:
@@ -102,7 +135,7 @@ class WorkerSupervisor:
 
     def __init__(self, spawn: Callable[[], subprocess.Popen], on_exit: Callable[[int], None] | None = None,
                  backoff_min_s: float = 1.0, backoff_max_s: float = 30.0, stable_after_s: float = 60.0,
-                 stop_timeout_s: float = 20.0, poll_s: float = 0.2) -> None:
+                 stop_timeout_s: float = 20.0, poll_s: float = 0.2, state_file: Path | None = None) -> None:
         self.spawn = spawn
         self.on_exit = on_exit
         self.backoff_min_s = backoff_min_s
@@ -110,6 +143,7 @@ class WorkerSupervisor:
         self.stable_after_s = stable_after_s
         self.stop_timeout_s = stop_timeout_s
         self.poll_s = poll_s
+        self.state_file = state_file
         self._state = SupervisorState()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -137,6 +171,9 @@ class WorkerSupervisor:
     def _set(self, **changes) -> None:
         with self._lock:
             self._state = replace(self._state, **changes)
+            state = asdict(self._state)
+        if self.state_file is not None:
+            write_state_file(self.state_file, state)
 
     def _run(self) -> None:
         backoff = 0.0

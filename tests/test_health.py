@@ -12,6 +12,6 @@ def test_health_answers(settings_env) -> None:
     checks = r.json()["checks"]
     assert checks["database"]["ok"] and checks["broker"]["ok"]
     # no worker runs in this test: liveness stays 200, readiness says 503
-    assert checks["workers"] == {"ok": False, "live": 0, "queues": []}
+    assert checks["workers"] == {"ok": False, "live": 0, "queues": [], "warm": 0, "models": {}}
     ready = client.get("/v1/health/ready")
     assert ready.status_code == 503 and ready.json()["ready"] is False

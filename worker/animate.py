@@ -1,5 +1,8 @@
 """The animate job: speech (uploaded audio or espeak-ng text) -> animation in a style -> the requested
-exports (npz / obj / ply / glb) and MP4, registered as artifacts together with the job's success."""
+exports (npz / obj / ply / glb / arkit) and MP4, registered as artifacts together with the job's success.
+
+``arkit`` gives three artifacts: the JSON weights (format ``arkit``), the Live Link Face CSV
+(``arkit-csv``) and the GLB with ARKit-named morph targets (``arkit-glb``)."""
 
 from __future__ import annotations
 
@@ -50,7 +53,7 @@ def run_animate(run: JobRun) -> None:
         ctx.storage.delete_prefix(prefix)  # leftovers of a crashed attempt are never registered
         for i, fmt in enumerate(outputs):
             run.progress(fmt, i / len(outputs))
-            artifacts.append(_export(run, anim, fmt, work, prefix, i, len(outputs)))
+            artifacts.extend(_export(run, anim, fmt, work, prefix, i, len(outputs)))
     output = {"frames": int(anim.num_frames), "fps": float(anim.fps), "duration_s": round(anim.duration, 3),
               "audio_seconds": round(len(audio) / 16000.0, 3), "style_version_id": style.id,
               "subject_id": style.subject_id,
@@ -59,10 +62,18 @@ def run_animate(run: JobRun) -> None:
     run.succeed(output, artifacts)
 
 
-def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: int) -> Artifact:
+#: Artifact format of each file of the ``arkit`` output, by suffix.
+ARKIT_ARTIFACTS = {".json": "arkit", ".csv": "arkit-csv", ".glb": "arkit-glb"}
+
+
+def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: int) -> list[Artifact]:
     from psfa.export import FORMATS, write
 
-    ctx, job = run.ctx, run.job
+    if fmt == "arkit":
+        from psfa.export.arkit import ArkitConfig
+
+        paths = write(anim, "arkit", work / "animation-arkit.json", config=ArkitConfig(audio=False))
+        return [_register(run, anim, ARKIT_ARTIFACTS[p.suffix], p, prefix, f"-arkit{p.suffix}") for p in paths]
     if fmt == "mp4":
         from psfa.render import render_mp4
 
@@ -72,11 +83,17 @@ def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: i
     else:
         path = work / f"animation{FORMATS[fmt]}"
         path = write(anim, fmt, path)[0]
+    return [_register(run, anim, fmt, path, prefix, f"{'-' + fmt if fmt in ('obj', 'ply') else ''}{path.suffix}")]
+
+
+def _register(run: JobRun, anim, fmt: str, path, prefix: str, name_suffix: str) -> Artifact:
+    """Store one output file and describe it as an artifact of the job (format ``fmt``)."""
+    ctx, job = run.ctx, run.job
     art_id = new_id("art")
     ext = path.suffix
     key = f"{prefix}/{art_id}{ext}"
     stored = ctx.storage.put_file(key, path)
     return Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=None, job_id=job.id, kind=fmt,
-                    filename=f"animation-{job.id}{'-' + fmt if fmt in ('obj', 'ply') else ''}{ext}",
+                    filename=f"animation-{job.id}{name_suffix}",
                     content_type="video/mp4" if fmt == "mp4" else content_type_for(ext), size=stored.size,
                     sha256=stored.sha256, storage_key=key, meta={"format": fmt, "frames": int(anim.num_frames)})

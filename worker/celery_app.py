@@ -12,6 +12,9 @@ from kombu import Queue
 from psfa.settings import Settings, get_settings
 
 QUEUES = ("cpu", "train")
+#: how often a worker looks for messages of the embedded filesystem broker (a listing of one folder):
+#: a queued job waits half of it on average (0.2 s before issue 19)
+EMBEDDED_POLL_S = 0.05
 ROUTES = {
     "psfa.enroll": {"queue": "train"},
     "psfa.animate": {"queue": "cpu"},
@@ -27,7 +30,7 @@ def broker_options(settings: Settings) -> dict:
         # one folder in and out: every process on this host sees the same queue files
         return {"data_folder_in": str(folder / "queue"), "data_folder_out": str(folder / "queue"),
                 "processed_folder": str(folder / "processed"), "store_processed": False,
-                "control_folder": str(folder / "control"), "polling_interval": 0.2}
+                "control_folder": str(folder / "control"), "polling_interval": EMBEDDED_POLL_S}
     opts: dict = {"visibility_timeout": settings.broker_visibility_timeout_s}
     if settings.broker_key_prefix:
         opts["global_keyprefix"] = settings.broker_key_prefix
@@ -46,13 +49,20 @@ def create_celery_app(settings: Settings | None = None, register: bool = True) -
         task_acks_late=True, task_reject_on_worker_lost=True, worker_prefetch_multiplier=1,
         task_soft_time_limit=settings.task_soft_time_limit_s, task_time_limit=settings.task_time_limit_s,
         worker_hijack_root_logger=False, worker_send_task_events=False, task_send_sent_event=False,
-        worker_cancel_long_running_tasks_on_connection_loss=True,
+        # a lost broker connection (Redis restarting) does not stop running jobs: Celery would SIGTERM
+        # them, and a pool process can swallow that SystemExit (seen inside an import) and hang with
+        # its job's lease still renewed. The job finishes; the message redelivered later is refused
+        # by the claim (the job is finished), so it runs once.
+        worker_cancel_long_running_tasks_on_connection_loss=False,
     )
     app.psfa_settings = settings  # read by the tasks and the heartbeat step
     if register:
         from worker.heartbeat import HeartbeatStep
         from worker.tasks import register_tasks
 
+        from worker import warm
+
         register_tasks(app)
         app.steps["worker"].add(HeartbeatStep)
+        warm.install(app)  # pool processes load their models at start
     return app

@@ -20,6 +20,38 @@ from service.registry.db import Registry
 from service.storage import Storage, open_storage
 
 
+class WarmState:
+    """The warm-up of one process: ``begin`` when it starts, ``finish`` with what it loaded; a request
+    that needs the models ``wait`` s for it (at most ``timeout_s``) instead of loading them twice."""
+
+    def __init__(self) -> None:
+        self._done = threading.Event()
+        self._lock = threading.Lock()
+        self.started = False
+        self.info: dict[str, Any] = {"warm": False}
+
+    def begin(self) -> bool:
+        """True the first time (the caller warms up), False when a warm-up already started."""
+        with self._lock:
+            if self.started:
+                return False
+            self.started = True
+            return True
+
+    def finish(self, info: dict[str, Any]) -> None:
+        self.info = info
+        self._done.set()
+
+    @property
+    def ready(self) -> bool:
+        return self._done.is_set() and bool(self.info.get("warm"))
+
+    def wait(self, timeout_s: float = 300.0) -> None:
+        """Block while a started warm-up runs (returns at once when none was started)."""
+        if self.started:
+            self._done.wait(timeout_s)
+
+
 @dataclass
 class WorkerContext:
     settings: Settings
@@ -28,6 +60,8 @@ class WorkerContext:
     checkpoints: dict[str, Path] = field(default_factory=dict)
     models: "OrderedDict[str, Any]" = field(default_factory=OrderedDict)
     lock: threading.Lock = field(default_factory=threading.Lock)
+    warm: "WarmState" = field(default_factory=lambda: WarmState())
+    """Whether the models were loaded at start (worker/warm.py)."""
 
     @property
     def work_root(self) -> Path:
@@ -41,8 +75,10 @@ class WorkerContext:
                 self.checkpoints[style_version_id] = self.storage.fetch_dir(key, target)
             return self.checkpoints[style_version_id]
 
-    def cached_model(self, key: str, load, capacity: int = 4) -> Any:
-        """``load()`` once per process per key (LRU of ``capacity`` models)."""
+    def cached_model(self, key: str, load, capacity: int | None = None) -> Any:
+        """``load()`` once per process per key (LRU of ``capacity`` models, default
+        ``settings.model_cache_size``)."""
+        capacity = capacity or self.settings.model_cache_size
         with self.lock:
             if key in self.models:
                 self.models.move_to_end(key)

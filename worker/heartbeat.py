@@ -14,31 +14,47 @@ from service.dispatch import enqueue
 from service.registry import jobs as jobstate
 from service.registry.db import Registry
 from service.registry.models import WorkerHeartbeat, utcnow
+from worker import warm
 
 log = logging.getLogger(__name__)
 
 
-def beat(registry: Registry, hostname: str, queues: list[str]) -> None:
+def beat(registry: Registry, hostname: str, queues: list[str], pool_pids: set[int] | None = None) -> None:
+    """Write this worker's heartbeat. The pool processes' warm states (``state``, worker/warm.py) of an
+    earlier worker of the same name are dropped, and those of pool processes not in ``pool_pids``."""
     with registry.session() as s:
         row = s.get(WorkerHeartbeat, hostname)
         if row is None:
             s.add(WorkerHeartbeat(hostname=hostname, pid=os.getpid(), queues=queues, last_seen=utcnow()))
         else:
+            if row.pid != os.getpid():
+                row.state = None
+            elif row.state and warm.prune(row.state, pool_pids) != row.state:
+                row.state = warm.prune(row.state, pool_pids)
             row.last_seen, row.pid, row.queues = utcnow(), os.getpid(), queues
+
+
+def pool_pids(worker) -> set[int] | None:
+    """The pids of a prefork worker's pool processes (None for other pools or when unknown)."""
+    try:
+        pids = worker.pool.info.get("processes")
+    except Exception:  # noqa: BLE001 - solo / threads pools, or a pool still starting
+        return None
+    return {int(p) for p in pids} if pids else None
 
 
 def requeue_lost(registry: Registry, celery, resend_queued_after_s: float | None = None) -> list[str]:
     """Send the jobs of dead workers back to their queue, and publish again queued jobs whose message
-    may be lost; returns their ids."""
+    is missing (marked ``unpublished`` by an API that could not reach the broker, or, with
+    ``resend_queued_after_s``, untouched that long); returns their ids."""
     out = []
     for job in jobstate.find_lost(registry):
         if jobstate.mark_requeued(registry, job):
-            enqueue(celery, job)
+            enqueue(celery, job, registry)  # broker down: marked unpublished, sent again next beat
             out.append(job.id)
-    if resend_queued_after_s:
-        for job in jobstate.resend_stale_queued(registry, resend_queued_after_s):
-            enqueue(celery, job)
-            out.append(job.id)
+    for job in jobstate.resend_stale_queued(registry, resend_queued_after_s):
+        enqueue(celery, job, registry)
+        out.append(job.id)
     return out
 
 
@@ -60,10 +76,11 @@ class HeartbeatStep(bootsteps.StartStopStep):
         def loop() -> None:
             while True:
                 try:
-                    beat(self.registry, worker.hostname, queues)
+                    beat(self.registry, worker.hostname, queues, pool_pids(worker))
                     lost = requeue_lost(self.registry, worker.app, settings.queued_resend_s)
                     if lost:
-                        log.warning("requeued jobs of lost workers: %s", ", ".join(lost))
+                        log.warning("requeued jobs of lost workers or published missing messages: %s",
+                                    ", ".join(lost))
                 except Exception:  # noqa: BLE001 - keep beating through database hiccups
                     log.warning("heartbeat failed", exc_info=True)
                 if self._stop.wait(settings.worker_heartbeat_s):

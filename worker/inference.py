@@ -25,6 +25,15 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
     from psfa.audio.features import get_featurizer
     from psfa.inference.pipeline import animate_loaded
 
+    ctx.warm.wait()  # a warm-up in progress loads these models: wait for it rather than load them twice
     ck = load(ctx, checkpoint_dir)
     feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
-    return animate_loaded(audio, ck, feat, style_code, progress, precision=ctx.settings.inference_precision)
+    with inference_threads(ctx):
+        return animate_loaded(audio, ck, feat, style_code, progress, precision=ctx.settings.inference_precision)
+
+
+def inference_threads(ctx: WorkerContext):
+    """torch's threads for one animation (``PSFA_INFERENCE_THREADS``; 0: unchanged)."""
+    from psfa.training.device import torch_threads
+
+    return torch_threads(ctx.settings.inference_threads or None)

@@ -17,6 +17,7 @@ from psfa.errors import UserError
 from service.problems import problem_body, problem_from_user_error
 from service.registry import jobs as jobstate
 from service.registry.models import Job
+from service.storage import StorageUnavailable
 from worker.context import get_context
 from worker.runtime import JobCanceled, JobRun
 
@@ -37,6 +38,13 @@ def run_job(app: Celery, task, job_id: str, body) -> str:
         log.info("skipping: %s", e)
         _after_terminal(app, ctx, job_id)
         return "skipped"
+    return run_claimed(app, ctx, run, body)
+
+
+def run_claimed(app: Celery, ctx, run: JobRun, body) -> str:
+    """Run ``body(run)`` for a claimed job and map every outcome onto its state, then its webhook. Also
+    the API's fast path for short animations (service/fast_animate.py), with the API's Celery app."""
+    job_id = run.job_id
     outcome = "failed"
     try:
         body(run)
@@ -50,6 +58,9 @@ def run_job(app: Celery, task, job_id: str, body) -> str:
     except UserError as e:
         run.log(f"{e.code}: {e}", "error")
         run.fail(problem_from_user_error(e))
+    except StorageUnavailable as e:  # an outage, not a bug: the same problem type the API answers
+        run.log(f"storage-unavailable: {e}", "error")
+        run.fail(problem_body("storage-unavailable", f"{e}; retry the job when the store is writable again"))
     except Exception as e:  # noqa: BLE001 - any other failure ends the job with a clear error
         log.exception("job %s failed", job_id)
         run.log(f"internal error: {type(e).__name__}: {e}", "error")

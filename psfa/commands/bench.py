@@ -89,7 +89,28 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="corpora added to every training fold, never tested (e.g. the synthetic corpus)")
     f.add_argument("--out", type=Path, default=None, help="output folder (default docs/benchmarks/features)")
     f.set_defaults(func=run_features)
+    k = bsub.add_parser("soak", help="the real service (make up) under mixed traffic: errors, p50/p99, memory, "
+                                     "lost or duplicated jobs (service/soak.py)")
+    k.add_argument("--minutes", type=float, default=10.0, help="traffic duration (default 10)")
+    k.add_argument("--clients", type=int, default=4, help="closed-loop client threads (post, poll, download)")
+    k.add_argument("--readers", type=int, default=1, help="threads reading old jobs and job lists meanwhile")
+    k.add_argument("--out", type=Path, default=DEFAULT_OUT / "soak", help="output folder (default docs/benchmarks/soak)")
+    k.set_defaults(func=run_soak)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_soak(args: argparse.Namespace) -> int:
+    """The soak lives with the service (a ``psfa.bench`` entry point: psfa imports nothing from service/)."""
+    import importlib
+
+    from psfa.bench.speed import topic_module_name
+
+    name = topic_module_name("soak")
+    try:
+        module = importlib.import_module(name)
+    except ImportError as exc:
+        raise UserError(f"the soak needs the service package ({name}: {exc}); install it: pip install -e .") from exc
+    return module.main_from_args(args, progress=_progress_bar())
 
 
 def run_features(args: argparse.Namespace) -> int:

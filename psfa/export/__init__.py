@@ -1,7 +1,9 @@
-"""Mesh exports of an :class:`~psfa.export.animation.Animation`: NPZ, OBJ/PLY sequences (zip), glTF binary.
+"""Mesh exports of an :class:`~psfa.export.animation.Animation`: NPZ, OBJ/PLY sequences (zip), glTF binary,
+and ARKit-52 blendshape weights (JSON + Live Link Face CSV + GLB, :mod:`psfa.export.arkit`).
 
 ``write(animation, format, out_path)`` is the one entry point; it returns the files written, the
-requested one first (a GLB may bring its audio track alongside).
+requested one first (a GLB may bring its audio track alongside; ``arkit`` writes ``.json``, ``.csv``
+and ``.glb`` beside each other).
 """
 
 from __future__ import annotations
@@ -14,14 +16,15 @@ from psfa.export.animation import Animation, AnimationError
 log = logging.getLogger(__name__)
 
 #: Formats :func:`write` accepts, with the file suffix each one gets.
-FORMATS = {"npz": ".npz", "obj": ".zip", "ply": ".zip", "glb": ".glb"}
+FORMATS = {"npz": ".npz", "obj": ".zip", "ply": ".zip", "glb": ".glb", "arkit": ".json"}
 
 
 def write(animation: Animation, format: str, out_path: Path | str, **options: object) -> list[Path]:  # noqa: A002
-    """Write ``animation`` as ``format`` (``npz | obj | ply | glb``) to ``out_path``.
+    """Write ``animation`` as ``format`` (``npz | obj | ply | glb | arkit``) to ``out_path``.
 
     Options go to the format's writer: ``glb`` takes ``config=GlbConfig(...)``; ``obj`` / ``ply``
-    take ``config=SequenceConfig(...)``. Returns the written paths, ``out_path`` first.
+    take ``config=SequenceConfig(...)``; ``arkit`` takes ``config=ArkitConfig(...)``. Returns the written
+    paths, ``out_path`` first.
     """
     fmt = format.lower().lstrip(".")
     out = Path(out_path)
@@ -38,6 +41,10 @@ def write(animation: Animation, format: str, out_path: Path | str, **options: ob
         from psfa.export.sequence import write_sequence_zip
 
         paths = [write_sequence_zip(animation, out, fmt, **options)]  # type: ignore[arg-type]
+    elif fmt == "arkit":
+        from psfa.export.arkit import write_arkit
+
+        paths = write_arkit(animation, out, **options)  # type: ignore[arg-type]
     else:
         from psfa.export.gltf import write_glb
 

@@ -166,8 +166,12 @@ class Animation:
 
     # ------------------------------------------------------------------ NPZ
 
-    def save_npz(self, path: Path | str, compressed: bool = True) -> Path:
-        """Write the animation as NPZ (plain arrays; audio only when present). Returns the path."""
+    def save_npz(self, path: Path | str, compressed: bool = False) -> Path:
+        """Write the animation as NPZ (plain arrays; audio only when present). Returns the path.
+
+        Stored, not deflated, by default: float32 motion and audio shrink by ~7% at ~50x the time
+        (0.15 s instead of 3 ms for 10 s of animation), which was a quarter of a short animation's
+        latency in the service; ``compressed=True`` deflates (``np.load`` reads both)."""
         path = Path(path)
         arrays: dict[str, np.ndarray] = {
             "format_version": np.array(NPZ_FORMAT_VERSION, dtype=np.int32),

@@ -94,8 +94,9 @@ def _vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio_uri: str | None,
                target_names: list[str] | None = None,
-               basis_kind: str = "uncentred PCA of the sequence") -> tuple[dict, bytes]:
-    """The glTF JSON document and its binary buffer."""
+               basis_kind: str = "uncentred PCA of the sequence",
+               asset_extras: dict | None = None) -> tuple[dict, bytes]:
+    """The glTF JSON document and its binary buffer (``asset_extras`` are merged into ``asset.extras``)."""
     b = _BinaryBuilder()
     ident = (animation.identity * MM_TO_M).astype(np.float32)
     pos = b.add(ident, "VEC3", _FLOAT, _ARRAY_BUFFER, min_max=True)
@@ -114,6 +115,7 @@ def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio
     extras = {"fps": animation.fps, "frames": t_frames, "topology": animation.topology, "units": "m",
               "source_units": "mm", "morph_basis": basis_kind,
               "pca_error_mean_mm": round(basis.error_mean, 6), "pca_error_max_mm": round(basis.error_max, 6)}
+    extras.update(asset_extras or {})
     if audio_uri is not None:
         extras["audio"] = audio_uri
         extras["audio_sample_rate"] = animation.sample_rate

@@ -33,7 +33,7 @@ STATIC = {"dashboard.css": "text/css; charset=utf-8", "dashboard.js": "text/java
 STATUSES = [s.value for s in JobStatus]
 KINDS = ["enroll", "animate"]
 PRESETS = ["tiny", "fast", "paper"]
-OUTPUTS = ["mp4", "npz", "glb", "obj", "ply"]
+OUTPUTS = ["mp4", "npz", "glb", "obj", "ply", "arkit"]
 JOBS_PAGE = 100
 
 
@@ -280,7 +280,7 @@ def admin_retry(job_id: str, request: Request, principal: Principal = Depends(re
     registry = request.app.state.registry
 
     job = rq.retry_job(registry, job_id)
-    enqueue(request.app.state.celery, job)
+    enqueue(request.app.state.celery, job, registry)
     with registry.session() as s:
         return render_job(s, job)
 

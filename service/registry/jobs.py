@@ -167,19 +167,29 @@ def mark_requeued(registry: Registry, job: Job) -> bool:
         return False
 
 
-def resend_stale_queued(registry: Registry, older_than_s: float, limit: int = 50) -> list[Job]:
-    """Queued jobs untouched for ``older_than_s`` (their message may be lost: the API died between
-    commit and publish, or a worker died between receiving and claiming). Each one is touched (so only
-    one janitor resends it per period) and returned for publishing again; a duplicate message is
-    harmless because claims refuse running and finished jobs."""
-    cutoff = utcnow() - dt.timedelta(seconds=older_than_s)
+#: progress stage of a queued job whose message the API could not publish (service.dispatch.UNPUBLISHED)
+UNPUBLISHED = "unpublished"
+
+
+def resend_stale_queued(registry: Registry, older_than_s: float | None, limit: int = 50) -> list[Job]:
+    """Queued jobs whose message is missing: those marked ``unpublished`` (the broker was unreachable
+    when the API published them) at once, and, when ``older_than_s`` is set, those untouched for that
+    long (their message may be lost: the API died between commit and publish, or a worker died between
+    receiving and claiming). Each one is touched (so only one janitor resends it per period; an
+    unpublished one goes back to stage ``queued``) and returned for publishing again; a duplicate
+    message is harmless because claims refuse running and finished jobs."""
+    missing = Job.progress_stage == UNPUBLISHED
+    if older_than_s:
+        missing = or_(missing, Job.updated_at < utcnow() - dt.timedelta(seconds=older_than_s))
     out = []
     with registry.session() as s:
-        stale = list(s.scalars(select(Job).where(Job.status == JobStatus.queued.value, Job.updated_at < cutoff)
-                               .limit(limit)))
+        stale = list(s.scalars(select(Job).where(Job.status == JobStatus.queued.value, missing).limit(limit)))
         for job in stale:
+            values: dict[str, Any] = {"updated_at": utcnow()}
+            if job.progress_stage == UNPUBLISHED:
+                values["progress_stage"] = JobStatus.queued.value
             res = s.execute(update(Job).where(Job.id == job.id, Job.status == JobStatus.queued.value,
-                                              Job.updated_at == job.updated_at).values(updated_at=utcnow()))
+                                              Job.updated_at == job.updated_at).values(**values))
             if res.rowcount == 1:
                 out.append(job)
     return out

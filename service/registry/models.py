@@ -219,6 +219,9 @@ class WorkerHeartbeat(Base):
     started_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     last_seen: Mapped[dt.datetime] = mapped_column(default=utcnow, index=True)
     current_job_id: Mapped[str | None] = mapped_column(String(40), default=None)
+    state: Mapped[dict[str, Any] | None] = mapped_column(JSON, default=None)
+    """Per pool process (pid -> ``{"warm", "models", "seconds"}``): whether the models are loaded
+    (worker/warm.py); written by the pool processes, pruned to the live ones by the heartbeat."""
 
 
 class WebhookDelivery(Base):

@@ -40,7 +40,8 @@ _MULTIPART_SCHEMA = {
     "properties": {
         "audio": {"type": "string", "format": "binary", "description": "Speech: WAV, FLAC, MP3, OGG, M4A ..."},
         "subject_id": {"type": "string"}, "style_version_id": {"type": "string"},
-        "outputs": {"type": "string", "description": "Comma-separated: npz, obj, ply, glb, mp4", "default": "npz"},
+        "outputs": {"type": "string", "description": "Comma-separated: npz, obj, ply, glb, mp4, arkit",
+                    "default": "npz"},
         "webhook": {"type": "string", "format": "uri"},
     },
 }
@@ -91,7 +92,8 @@ async def create_animation(request: Request, response: Response, principal: Prin
                            registry=Depends(get_registry), storage=Depends(get_storage),
                            settings: Settings = Depends(get_settings), celery=Depends(get_celery)) -> Any:
     """Animate speech in a subject's style: multipart with an ``audio`` file, or JSON ``{"text": ...}``
-    (spoken by espeak-ng). Outputs: ``npz``, ``obj``, ``ply``, ``glb``, ``mp4``. Returns 202 with the job,
+    (spoken by espeak-ng). Outputs: ``npz``, ``obj``, ``ply``, ``glb``, ``mp4``, ``arkit`` (ARKit-52 weights:
+    JSON, a Live Link Face CSV and a GLB with ARKit-named morph targets). Returns 202 with the job,
     or 200 with the finished job when ``Prefer: wait=N`` and it finishes in time."""
     key = idempotency.check_key(request.headers.get("Idempotency-Key"))
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
@@ -145,9 +147,18 @@ async def create_animation(request: Request, response: Response, principal: Prin
             return job
     else:
         raise Problem("unsupported-media-type", "send multipart/form-data (an audio file) or application/json (text)")
-    await run_in_threadpool(enqueue, celery, job)
+    # a short animation runs in this process when a slot is free (service/fast_animate.py), else queued
+    fast = getattr(request.app.state, "fast_animate", None)
+    running_here = await run_in_threadpool(fast.submit, job) if fast is not None else None
+    if running_here is None:
+        await run_in_threadpool(enqueue, celery, job, registry)  # broker down: 202, published later
     wait = prefer_wait(request.headers.get("Prefer"), settings)
     deadline = time.monotonic() + wait
+    if running_here is not None and wait:
+        try:  # shielded: a timeout or a client gone leaves the job running
+            await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(running_here)), wait)
+        except asyncio.TimeoutError:
+            pass
     envelope = await _replay_job(registry, principal, job.id)
     while wait and envelope.status in ("queued", "running") and time.monotonic() < deadline:
         await asyncio.sleep(0.05)

@@ -15,6 +15,7 @@ from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.problems import UNAVAILABLE_RETRY_AFTER_S
 from service.registry import queries
 from service.registry.db import outage_reason
+from worker import warm
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/health", tags=["system"])
@@ -37,8 +38,10 @@ def _checks(registry, celery, settings) -> dict:
         checks["broker"] = {"ok": False, "error": type(e).__name__}
     try:
         workers = queries.live_workers(registry, within_s=max(15.0, 3 * settings.worker_heartbeat_s))
+        models = {w.hostname: warm.summary(w.state) for w in workers}
         checks["workers"] = {"ok": bool(workers), "live": len(workers),
-                             "queues": sorted({q for w in workers for q in (w.queues or [])})}
+                             "queues": sorted({q for w in workers for q in (w.queues or [])}),
+                             "warm": sum(m == "warm" for m in models.values()), "models": models}
     except Exception as e:  # noqa: BLE001
         checks["workers"] = {"ok": False, "error": type(e).__name__}
     return checks
@@ -49,11 +52,14 @@ def health(request: Request, registry=Depends(get_registry), celery=Depends(get_
            settings=Depends(get_settings)) -> dict:
     """Liveness: always 200 while the process serves; ``status`` is ``ok`` or ``degraded``.
     ``embedded_worker``: the supervised worker of ``python -m service`` (``state``, ``pid``,
-    ``restarts``, ``last_exit_code``, ...), null when this process runs none."""
+    ``restarts``, ``last_exit_code``, ...), null when this process runs none. ``checks.workers.models``:
+    per live worker ``warm`` (its models loaded at start), ``warming`` or ``cold``. ``fast_path``: this
+    API process's runner of short animations (``enabled``, ``warm``, ``slots``, ``busy``), or null."""
     checks = _checks(registry, celery, settings)
     ok = all(c["ok"] for c in checks.values())
+    fast = getattr(request.app.state, "fast_animate", None)
     return {"status": "ok" if ok else "degraded", "version": psfa.__version__, "checks": checks,
-            "embedded_worker": _embedded_worker(request)}
+            "embedded_worker": _embedded_worker(request), "fast_path": fast.status() if fast is not None else None}
 
 
 def _embedded_worker(request: Request) -> dict | None:

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Depends, Header, Query, Response
 from sqlalchemy import select
 
+from service import poll
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry
 from service.dispatch import enqueue
@@ -41,11 +42,24 @@ def list_jobs(
         return JobList(items=[render_job(s, j) for j in rows], next_cursor=rows[-1].id if more else None)
 
 
-@router.get("/{job_id}", operation_id="getJob", response_model=JobEnvelope)
-def get_job(job_id: str, principal: Principal = Depends(require("read")), registry=Depends(get_registry)) -> JobEnvelope:
-    """The job envelope with ``progress{stage, percent}``, output (artifact URLs) or error (problem)."""
-    with registry.session() as s:
-        return render_job(s, scoped_get(s, Job, job_id, principal, "job"))
+@router.get("/{job_id}", operation_id="getJob", response_model=JobEnvelope,
+            responses={304: {"description": "Not modified: the job is still as the `If-None-Match` tag says"}})
+def get_job(job_id: str, response: Response, principal: Principal = Depends(require("read")),
+            registry=Depends(get_registry),
+            if_none_match: Annotated[str | None, Header(description="`ETag` of an earlier answer: 304 while "
+                                                                    "the job is unchanged")] = None) -> Any:
+    """The job envelope with ``progress{stage, percent}``, output (artifact URLs) or error (problem), and
+    an ``ETag``; with ``If-None-Match`` and an unchanged job, 304 without a body (cheap polling: see
+    docs/api.md)."""
+    with registry.engine.connect() as conn:
+        row = poll.read_job(conn, job_id)
+        if not poll.visible(row, principal):
+            raise Problem("not-found", f"no job {job_id!r}")
+        tag = poll.etag(row)
+        if poll.not_modified(if_none_match, tag):
+            return Response(status_code=304, headers={"ETag": tag})
+        response.headers["ETag"] = tag
+        return JobEnvelope.of(row, poll.log_lines(conn, job_id))
 
 
 @router.post("/{job_id}/cancel", operation_id="cancelJob", response_model=JobEnvelope, status_code=202,
@@ -70,7 +84,7 @@ def retry_job(job_id: str, principal: Principal = Depends(require("write")), reg
     """Retry a failed or canceled job as a new queued job with the same input (plus ``retry_of``); the old
     job stays as it was. 409 for jobs that are queued, running or succeeded, or whose retry is unfinished."""
     job = retry_registry_job(registry, job_id, None if principal.is_admin else principal.tenant_id)
-    enqueue(celery, job)
+    enqueue(celery, job, registry)
     with registry.session() as s:
         return render_job(s, job)
 

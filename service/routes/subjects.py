@@ -87,7 +87,7 @@ def create_subject(
     except BaseException:
         storage.discard(subject_prefix(principal.tenant_id, subject_id))
         raise
-    enqueue(celery, job)
+    enqueue(celery, job, registry)  # broker down: 201, published later
     response.headers["Location"] = f"/v1/subjects/{subject_id}"
     with registry.session() as s:
         return SubjectCreated(subject=SubjectOut.of(s.get(Subject, subject_id)), job=render_job(s, s.get(Job, job_id)))

@@ -6,7 +6,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, HttpUrl, model_validator
 
-OutputFormat = Literal["npz", "obj", "ply", "glb", "mp4"]
+#: ``arkit``: ARKit-52 blendshape weights as JSON (format ``arkit``), a Live Link Face CSV (``arkit-csv``) and
+#: a GLB with ARKit-named morph targets (``arkit-glb``).
+OutputFormat = Literal["npz", "obj", "ply", "glb", "mp4", "arkit"]
 
 
 class AnimationTextRequest(BaseModel):
@@ -17,7 +19,7 @@ class AnimationTextRequest(BaseModel):
     voice: str = Field(default="en-us", pattern=r"^[A-Za-z0-9_+-]{1,32}$")
     subject_id: str | None = Field(default=None, max_length=40)
     style_version_id: str | None = Field(default=None, max_length=40)
-    outputs: list[OutputFormat] = Field(default_factory=lambda: ["npz"], min_length=1, max_length=5)
+    outputs: list[OutputFormat] = Field(default_factory=lambda: ["npz"], min_length=1, max_length=6)
     webhook: HttpUrl | None = None
 
     @model_validator(mode="after")

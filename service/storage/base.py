@@ -105,9 +105,13 @@ class Storage(abc.ABC):
             target = folder / key[len(prefix) + 1:]
             if not target.exists():
                 target.parent.mkdir(parents=True, exist_ok=True)
-                tmp = target.with_name(target.name + ".part")
-                self.download_to(key, tmp)
-                tmp.replace(target)
+                # a name of its own: pool processes of one worker may fetch the same folder at once
+                tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex}.part")
+                try:
+                    self.download_to(key, tmp)
+                    tmp.replace(target)
+                finally:
+                    tmp.unlink(missing_ok=True)
         return folder
 
 

@@ -38,3 +38,26 @@ def media(tmp_path_factory) -> dict[str, Path]:
     (d / "big.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(3 * 1024 * 1024))
     out["big"] = d / "big.mp4"
     return out
+
+
+@pytest.fixture(scope="session")
+def s3_server(tmp_path_factory):
+    """moto's S3 server (HTTP on a loopback port) for the session; tests make their own buckets."""
+    from svc_procs import MotoS3
+
+    server = MotoS3(tmp_path_factory.mktemp("moto") / "moto.log").start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def short_clip(shared_data, tmp_path_factory) -> Path:
+    """The first 22 s of v_tedlieu_01 (stream copy; tracking wants 20 s): the cheapest real enrollment."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    out = tmp_path_factory.mktemp("clips") / "tedlieu_22s.mp4"
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-i",
+                    str(shared_data / "videos" / "v_tedlieu_01.mp4"), "-t", "22", "-c", "copy", str(out)], check=True)
+    return out

@@ -239,21 +239,27 @@ def test_chunked_upload_within_limit_is_accepted(api: Api, media: dict[str, Path
 
 
 def test_stale_spool_files_are_swept_at_start(settings_env: Path) -> None:
-    """A spool file left by a process killed mid-upload is removed when the app starts; a live one is kept."""
+    """Spool files left by a process killed mid-upload are removed when the app starts, an old one and a
+    just-written one alike (their lock died with the process); one a live upload holds locked is kept."""
+    import fcntl
+
     folder = settings_env / "tmp" / "uploads"
     folder.mkdir(parents=True)
-    stale, fresh = folder / "stale.bin", folder / "fresh.bin"
-    stale.write_bytes(b"x" * 100)
-    fresh.write_bytes(b"y" * 100)
+    stale, dead, live = folder / "stale.bin", folder / "dead.bin", folder / "live.bin"
+    for path in (stale, dead, live):
+        path.write_bytes(b"x" * 100)
     old = time.time() - 2 * 3600
     os.utime(stale, (old, old))
-    a = make_api(settings_env)
-    try:
-        assert not stale.exists() and fresh.exists()
-        assert sweep_spool(a.settings) == 0
-    finally:
-        a.client.close()
-        a.app.state.registry.dispose()
+    with open(live, "rb") as holder:  # what service.uploads.spool holds while an upload is received
+        fcntl.flock(holder.fileno(), fcntl.LOCK_EX)
+        a = make_api(settings_env)
+        try:
+            assert not stale.exists() and not dead.exists() and live.exists()
+            assert sweep_spool(a.settings) == 0
+        finally:
+            a.client.close()
+            a.app.state.registry.dispose()
+    assert sweep_spool(a.settings) == 1 and not live.exists()  # its holder is gone
 
 
 # 2. JSON depth ------------------------------------------------------------------------------------

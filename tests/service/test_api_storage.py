@@ -1,5 +1,5 @@
-"""Artifact stores: the local folder (real) and the S3 backend against an in-memory stand-in for the
-S3 API (no S3 or MinIO server can run here; the stand-in implements the calls S3Storage makes)."""
+"""Artifact stores: the local folder (real) and the S3 backend against moto's S3 server over HTTP (the
+real boto3 client of service/storage/s3.py; no stand-in)."""
 
 from __future__ import annotations
 
@@ -12,68 +12,38 @@ from service.storage.local import LocalStorage
 from service.storage.s3 import PART, S3Storage
 
 
-class FakeS3:
-    class exceptions:  # noqa: N801 - mirrors boto3's client.exceptions
-        class ClientError(Exception):
-            pass
+class SmallPages:
+    """The real S3 client, with ``list_objects_v2`` pages of 2 keys, so that listing must follow
+    continuation tokens (S3's own page is 1000 keys)."""
 
-    def __init__(self) -> None:
-        self.objects: dict[str, bytes] = {}
-        self.uploads: dict[str, dict[int, bytes]] = {}
+    def __init__(self, client) -> None:
+        self._client = client
 
-    def create_multipart_upload(self, Bucket, Key):  # noqa: N803
-        self.uploads[Key] = {}
-        return {"UploadId": Key}
+    def list_objects_v2(self, **kwargs):
+        return self._client.list_objects_v2(MaxKeys=2, **kwargs)
 
-    def upload_part(self, Bucket, Key, UploadId, PartNumber, Body):  # noqa: N803
-        self.uploads[UploadId][PartNumber] = Body
-        return {"ETag": f"e{PartNumber}"}
-
-    def complete_multipart_upload(self, Bucket, Key, UploadId, MultipartUpload):  # noqa: N803
-        parts = self.uploads.pop(UploadId)
-        self.objects[Key] = b"".join(parts[p["PartNumber"]] for p in MultipartUpload["Parts"])
-
-    def abort_multipart_upload(self, Bucket, Key, UploadId):  # noqa: N803
-        self.uploads.pop(UploadId, None)
-
-    def head_object(self, Bucket, Key):  # noqa: N803
-        if Key not in self.objects:
-            raise self.exceptions.ClientError("404")
-        return {"ContentLength": len(self.objects[Key])}
-
-    def get_object(self, Bucket, Key, Range):  # noqa: N803
-        a, b = Range.removeprefix("bytes=").split("-")
-        data = self.objects[Key][int(a): (int(b) + 1) if b else None]
-
-        class Body:
-            def iter_chunks(self, n):
-                for i in range(0, len(data), n):
-                    yield data[i:i + n]
-
-        return {"Body": Body()}
-
-    def list_objects_v2(self, Bucket, Prefix, ContinuationToken=None):  # noqa: N803
-        keys = sorted(k for k in self.objects if k.startswith(Prefix))
-        start = int(ContinuationToken or 0)
-        page = keys[start:start + 2]
-        more = start + 2 < len(keys)
-        return {"Contents": [{"Key": k} for k in page], "IsTruncated": more,
-                **({"NextContinuationToken": str(start + 2)} if more else {})}
-
-    def delete_objects(self, Bucket, Delete):  # noqa: N803
-        for o in Delete["Objects"]:
-            self.objects.pop(o["Key"], None)
-
-    def download_file(self, bucket, key, path):
-        with open(path, "wb") as f:
-            f.write(self.objects[key])
+    def __getattr__(self, name):
+        return getattr(self._client, name)
 
 
 @pytest.fixture(params=["local", "s3"])
 def store(request, tmp_path):
     if request.param == "local":
         return open_storage(f"file://{tmp_path / 'store'}")
-    return S3Storage("bucket", "pre/fix", client=FakeS3())
+    s3 = request.getfixturevalue("s3_server")
+    return S3Storage(s3.new_bucket(), "pre/fix", client=SmallPages(s3.client()))
+
+
+def test_s3_url_uses_the_aws_environment(s3_server, monkeypatch) -> None:
+    """``PSFA_STORAGE_URL=s3://bucket/prefix`` with the endpoint from ``AWS_ENDPOINT_URL``, as deployed."""
+    for k, v in s3_server.env().items():
+        monkeypatch.setenv(k, v)
+    bucket = s3_server.new_bucket()
+    store = open_storage(f"s3://{bucket}/deploy")
+    store.put_stream("k/v.txt", io.BytesIO(b"hello"))
+    store.probe_write()
+    assert s3_server.keys(bucket) == ["deploy/k/v.txt"]
+    assert b"".join(store.iter_range("k/v.txt", 1, 3)) == b"ell"
 
 
 def test_put_range_list_delete(store, tmp_path) -> None:
@@ -97,11 +67,38 @@ def test_limit_keeps_nothing(store) -> None:
     assert not store.exists("big")
     if isinstance(store, LocalStorage):
         assert not list(store.root.rglob("*.part"))
-    else:
-        assert not store.client.uploads  # the multipart upload was aborted
+    else:  # the multipart upload was aborted
+        assert not store.client.list_multipart_uploads(Bucket=store.bucket).get("Uploads")
 
 
 def test_local_keys_cannot_escape(tmp_path) -> None:
     store = LocalStorage(tmp_path / "s")
     with pytest.raises(ValueError):
         store.put_stream("../outside", io.BytesIO(b"x"))
+
+
+def test_concurrent_fetches_of_one_folder(s3_server, tmp_path) -> None:
+    """Pool processes of one worker fetch the same checkpoint folder at once: each download has its own
+    temporary name (before: one ``<name>.part`` for all, so one fetch could move another's file away)."""
+    import threading
+
+    store = S3Storage(s3_server.new_bucket(), "c", client=s3_server.client())
+    for i in range(4):
+        store.put_stream(f"ck/f{i}.bin", io.BytesIO(bytes([i]) * 300_000))
+    errors: list[BaseException] = []
+
+    def fetch() -> None:
+        try:
+            store.fetch_dir("ck", tmp_path / "cache")
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=fetch) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors, errors
+    got = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert got == [f"f{i}.bin" for i in range(4)], got  # and no .part file left
+    assert all((tmp_path / "cache" / f"f{i}.bin").read_bytes() == bytes([i]) * 300_000 for i in range(4))

@@ -5,7 +5,7 @@ Faults are real where the test user allows it. As root, ``chmod`` does not stop 
 read-only cases switch means (each test says which): the artifact store's root folder is replaced by
 a regular file (every write below it fails with an OS error), and the database is opened through a
 ``sqlite:///file:...?mode=ro&uri=true`` URL (SQLite itself refuses every write). S3 errors come from a
-client that raises botocore's own exceptions.
+client that raises botocore's own exceptions, and from moto's S3 server (a missing bucket).
 """
 
 from __future__ import annotations
@@ -180,6 +180,19 @@ def test_s3_client_errors_are_storage_unavailable(api, media, error, reason) -> 
     assert _count(api, Subject) == 0
     r = api.client.get("/v1/health/ready")
     assert r.status_code == 503 and r.json()["failed"] == ["storage"], r.text
+
+
+def test_s3_refusal_from_a_real_server_is_storage_unavailable(api, media, s3_server) -> None:
+    """The same through moto's S3 server and the real boto3 client: a bucket that does not exist
+    (``NoSuchBucket`` from the server) is 503 ``storage-unavailable``, with nothing stored."""
+    _heartbeat(api)
+    store = S3Storage("psfa-no-such-bucket", "psfa", client=s3_server.client())
+    with pytest.raises(StorageUnavailable, match="NoSuchBucket"):
+        store.probe_write()
+    api.app.state.storage = store
+    body = _unavailable(_upload_video(api.client, api.h(), media["ok_video"]), "storage-unavailable")
+    assert "NoSuchBucket" in body["detail"] and _count(api, Subject) == 0
+    assert api.client.get("/v1/health/ready").json()["failed"] == ["storage"]
 
 
 def test_local_storage_errors_are_os_errors_too(tmp_path) -> None:
