@@ -161,9 +161,11 @@ def _presets() -> dict[str, TrainConfig]:
         "base": TrainConfig(name="base", model=_base_model(), featurizer=BASE_FEATURIZER, epochs=6, lr=3e-4,
                             decay_after=4, batch_pairs=8, augment=AugmentConfig()),
         # the subject's corpus comes first in enroll and is visited 3x as often as the replayed clips; the
-        # step budget is the plan and the time cap only a safety net (docs/method.md, "Enrollment budget")
+        # step budget is the plan and the time cap only a safety net (docs/method.md, "Enrollment budget");
+        # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss)
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
-                            batch_pairs=8, max_steps=300, max_seconds=900.0, corpus_repeats=(3,)),
+                            batch_pairs=8, max_steps=300, max_seconds=900.0, corpus_repeats=(3,),
+                            motion=MotionLossConfig(lip_weight=25.0, closure_weight=5.0)),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
                             pca_frames=2000, replay_aux=False),
     }

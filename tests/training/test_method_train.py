@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
+import pytest
 import torch
 
 from psfa.audio.features import get_featurizer
@@ -14,12 +16,16 @@ from psfa.training.presets import get_preset
 from psfa.training.step import joint_loss, train_step, two_pass_forward
 
 
-def test_two_tiny_steps_lower_the_loss(synth_corpus, topology):
+@pytest.mark.parametrize("motion", [None, "fast"], ids=["paper-losses", "enroll-losses"])
+def test_two_tiny_steps_lower_the_loss(synth_corpus, topology, motion):
     cfg = get_preset("tiny")
+    if motion:  # the enroll preset's lip and closure weights: the sampler then carries closed-lip masks
+        cfg = replace(cfg, motion=get_preset(motion).motion)
     seed_everything(0)
     sampler = make_sampler([synth_corpus], get_featurizer(cfg.featurizer), cfg, None)
     model, cfg = initial_model(cfg, [synth_corpus], topology, len(sampler.subjects), None, None)
     batches = [b for _, b in zip(range(2), sampler)]
+    assert (batches[0].closed_i is not None) == bool(cfg.motion.closure_weight)
     lips = torch.as_tensor(topology.lip_pairs)
 
     def loss() -> float:
