@@ -55,6 +55,10 @@ def create_celery_app(settings: Settings | None = None, register: bool = True) -
         # by the claim (the job is finished), so it runs once.
         worker_cancel_long_running_tasks_on_connection_loss=False,
     )
+    if settings.uses_embedded_broker:  # kombu's filesystem transport, with atomic message files
+        from worker.fs_broker import TRANSPORT
+
+        app.conf.broker_transport = TRANSPORT
     app.psfa_settings = settings  # read by the tasks and the heartbeat step
     if register:
         from worker.heartbeat import HeartbeatStep
