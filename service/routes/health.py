@@ -32,8 +32,7 @@ def _checks(registry, celery, settings) -> dict:
     try:
         with celery.connection_for_write() as conn:
             conn.ensure_connection(max_retries=1, timeout=2)
-        checks["broker"] = {"ok": True, "transport": conn.transport_cls if isinstance(conn.transport_cls, str)
-                            else type(conn.transport).__name__}
+        checks["broker"] = {"ok": True, "transport": conn.transport.driver_type}  # filesystem, redis, ...
     except Exception as e:  # noqa: BLE001
         checks["broker"] = {"ok": False, "error": type(e).__name__}
     try:
