@@ -222,6 +222,35 @@ class MotoS3:
                 self.proc.wait()
 
 
+# slow clients -------------------------------------------------------------------------------------------
+def send_slowly(port: int, head: bytes, every_s: float | None, *, filler: bytes = b" ", limit_s: float = 20.0,
+                idle_s: float = 0.5) -> tuple[float, bytes]:
+    """Send ``head`` (request line, headers, maybe a body start) to 127.0.0.1:``port``, then ``filler``
+    every ``every_s`` (None: nothing more) until the server closes or ``limit_s`` passes; returns
+    (seconds until closed, everything the server answered)."""
+    t0 = time.monotonic()
+    got = b""
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        s.sendall(head)
+        s.settimeout(every_s or idle_s)
+        while time.monotonic() - t0 < limit_s:
+            try:
+                chunk = s.recv(65536)
+            except socket.timeout:
+                if every_s is not None:
+                    try:
+                        s.sendall(filler)
+                    except OSError:
+                        pass
+                continue
+            except OSError:
+                break
+            if not chunk:
+                break
+            got += chunk
+    return time.monotonic() - t0, got
+
+
 # PostgreSQL ---------------------------------------------------------------------------------------------
 @contextmanager
 def postgres_schema(prefix: str = "psfa_proc") -> Iterator[str]:

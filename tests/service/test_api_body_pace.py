@@ -5,7 +5,6 @@ timeout, so the connection was held as long as the client liked), while other re
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 from svc_api import make_api
+from svc_procs import send_slowly
 from test_api_idempotency_races import _serve
 
 IDLE_S, GRACE_S = 1.0, 1.0
@@ -25,31 +25,6 @@ def paced(settings_env: Path):
         yield a, int(url.rsplit(":", 1)[1])
     a.client.close()
     a.app.state.registry.dispose()
-
-
-def _send_slowly(port: int, head: bytes, every_s: float | None) -> tuple[float, bytes]:
-    """``head``, then a byte every ``every_s`` (None: nothing); (seconds until the server closed, answer)."""
-    t0 = time.monotonic()
-    got = b""
-    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
-        s.sendall(head)
-        s.settimeout(every_s or 0.5)
-        while time.monotonic() - t0 < 20:
-            try:
-                chunk = s.recv(65536)
-            except socket.timeout:
-                if every_s is not None:
-                    try:
-                        s.sendall(b" ")
-                    except OSError:
-                        pass
-                continue
-            except OSError:
-                break
-            if not chunk:
-                break
-            got += chunk
-    return time.monotonic() - t0, got
 
 
 def _head(api, path: str, ctype: str, length: int) -> bytes:
@@ -69,7 +44,7 @@ FILE_PART = b'--b\r\nContent-Disposition: form-data; name="video"; filename="v.m
 ])
 def test_slow_body_gets_408_in_bounded_time(paced, path: str, ctype: str, start: bytes, every_s: float | None) -> None:
     api, port = paced
-    seconds, answer = _send_slowly(port, _head(api, path, ctype, 10_000) + start, every_s)
+    seconds, answer = send_slowly(port, _head(api, path, ctype, 10_000) + start, every_s)
     assert answer.startswith(b"HTTP/1.1 408"), answer[:400]
     assert b'"code":"request-timeout"' in answer and b"connection: close" in answer.lower()
     assert seconds < GRACE_S + IDLE_S + 2.0, seconds
@@ -78,7 +53,7 @@ def test_slow_body_gets_408_in_bounded_time(paced, path: str, ctype: str, start:
 def test_other_requests_are_served_while_slow_bodies_wait(paced) -> None:
     api, port = paced
     out: list = []
-    slow = [threading.Thread(target=lambda: out.append(_send_slowly(
+    slow = [threading.Thread(target=lambda: out.append(send_slowly(
         port, _head(api, "/v1/animations", "application/json", 10_000), 0.3))) for _ in range(5)]
     for t in slow:
         t.start()

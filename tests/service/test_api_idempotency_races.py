@@ -9,7 +9,6 @@ from __future__ import annotations
 import socket
 import threading
 import time
-import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -174,34 +173,18 @@ def test_concurrent_subject_upload_creates_one_subject(api, live, media) -> None
     assert _stored_dirs(api, "subjects") == [subject_id]
 
 
-PG_URL = "postgresql://postgres@127.0.0.1:5432/test"
-
-
 @pytest.fixture()
 def pg_api(settings_env) -> Iterator:
     """The ``api`` fixture's setup on a fresh schema of the local PostgreSQL (skipped when none is
     reachable): there the unique index, not a database-wide write lock, serialises the claimants."""
-    from sqlalchemy import create_engine, text
     from svc_api import make_api
+    from svc_procs import postgres_schema
 
-    from service.registry.db import normalise_url
-
-    try:
-        admin = create_engine(normalise_url(PG_URL), isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 2})
-        with admin.connect() as c:
-            c.execute(text("SELECT 1"))
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"PostgreSQL not reachable at {PG_URL}: {type(e).__name__}")
-    schema = f"psfa_race_{uuid.uuid4().hex[:8]}"
-    with admin.connect() as c:
-        c.execute(text(f"CREATE SCHEMA {schema}"))
-    a = make_api(settings_env, database_url=f"{PG_URL}?options=-csearch_path%3D{schema}")
-    yield a
-    a.client.close()
-    a.app.state.registry.dispose()
-    with admin.connect() as c:
-        c.execute(text(f"DROP SCHEMA {schema} CASCADE"))
-    admin.dispose()
+    with postgres_schema("psfa_race") as db_url:
+        a = make_api(settings_env, database_url=db_url)
+        yield a
+        a.client.close()
+        a.app.state.registry.dispose()
 
 
 def test_concurrent_create_tenant_on_postgresql(pg_api) -> None:

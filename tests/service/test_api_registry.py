@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import uuid
-
-import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import create_engine, text
+from sqlalchemy import text
 
 from service.registry.db import MIGRATIONS_DIR, Registry
 from service.registry.models import Base
-
-PG_URL = "postgresql://postgres@127.0.0.1:5432/test"
 
 
 def _head() -> str:
@@ -38,25 +33,12 @@ def test_sqlite_migrations_match_models(tmp_path) -> None:
 
 
 def test_postgresql_migrations_match_models() -> None:
-    try:
-        from service.registry.db import normalise_url
+    from svc_procs import postgres_schema
 
-        admin = create_engine(normalise_url(PG_URL), isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 2})
-        with admin.connect() as c:
-            c.execute(text("SELECT 1"))
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"PostgreSQL not reachable at {PG_URL}: {type(e).__name__}")
-    schema = f"psfa_test_{uuid.uuid4().hex[:8]}"
-    with admin.connect() as c:
-        c.execute(text(f"CREATE SCHEMA {schema}"))
-    try:
-        reg = Registry(f"{PG_URL}?options=-csearch_path%3D{schema}")
+    with postgres_schema("psfa_test") as url:
+        reg = Registry(url)
         reg.upgrade()
         assert _diff(reg) == []
         with reg.session() as s:
             assert s.execute(text("SELECT version_num FROM alembic_version")).scalar() == _head()
         reg.dispose()
-    finally:
-        with admin.connect() as c:
-            c.execute(text(f"DROP SCHEMA {schema} CASCADE"))
-        admin.dispose()

@@ -14,7 +14,6 @@ import os
 import shutil
 import sqlite3
 import time
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -331,41 +330,24 @@ def test_internal_errors_by_sqlstate(api, pgcode, status) -> None:
         _problem(r, 500, "internal-error")
 
 
-PG_URL = "postgresql://postgres@127.0.0.1:5432/test"
-
-
 @pytest.fixture()
-def pg_schema() -> Iterator[str]:
-    """A fresh schema on the local PostgreSQL (skipped when none is reachable), dropped afterwards."""
-    from sqlalchemy import create_engine, text
+def pg_url() -> Iterator[str]:
+    """A database URL on a fresh schema of the local PostgreSQL (skipped when none is reachable)."""
+    from svc_procs import postgres_schema
 
-    from service.registry.db import normalise_url
-
-    try:
-        admin = create_engine(normalise_url(PG_URL), isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 2})
-        with admin.connect() as c:
-            c.execute(text("SELECT 1"))
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"PostgreSQL not reachable at {PG_URL}: {type(e).__name__}")
-    schema = f"psfa_test_{uuid.uuid4().hex[:8]}"
-    with admin.connect() as c:
-        c.execute(text(f"CREATE SCHEMA {schema}"))
-    yield schema
-    with admin.connect() as c:
-        c.execute(text(f"DROP SCHEMA {schema} CASCADE"))
-    admin.dispose()
+    with postgres_schema("psfa_test") as url:
+        yield url
 
 
-def test_postgresql_write_probe(pg_schema) -> None:
+def test_postgresql_write_probe(pg_url) -> None:
     """On PostgreSQL: the probe passes, fails on a read-only session (``default_transaction_read_only``,
     as on a hot standby) and gives up after its own 2 s when the table is locked."""
     from sqlalchemy import text
 
     from service.registry.db import Registry, is_outage
 
-    opts = f"?options=-csearch_path%3D{pg_schema}"
-    reg = Registry(PG_URL + opts)
-    ro = Registry(PG_URL + opts + "%20-cdefault_transaction_read_only%3Don")
+    reg = Registry(pg_url)
+    ro = Registry(pg_url + "%20-cdefault_transaction_read_only%3Don")
     try:
         reg.upgrade()
         reg.probe_write()

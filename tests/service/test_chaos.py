@@ -30,7 +30,7 @@ from pathlib import Path
 import httpx
 import pytest
 from sqlalchemy import func, select
-from svc_procs import Proc, RedisServer, base_env, free_port, python, wait_until
+from svc_procs import Proc, RedisServer, base_env, free_port, python, send_slowly, wait_until
 from test_api_idempotency_races import N, _fire, _statuses
 from test_api_supervised_worker import _seed
 
@@ -194,29 +194,8 @@ def test_concurrent_duplicate_posts_make_one_job_run_once(chaos: Chaos, media: d
 
 # slow-loris bodies --------------------------------------------------------------------------------------
 def _slow_client(port: int, head: bytes, every_s: float | None, out: list, i: int) -> None:
-    """Send ``head`` (request line, headers), then one body byte every ``every_s`` (None: nothing more)
-    until the server answers and closes; ``out[i]`` = (seconds until closed, what it answered)."""
-    t0 = time.monotonic()
-    got = b""
-    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
-        s.sendall(head)
-        s.settimeout(every_s or 1.0)
-        while time.monotonic() - t0 < 30:
-            try:
-                chunk = s.recv(65536)
-            except socket.timeout:
-                if every_s is not None:
-                    try:
-                        s.sendall(b"a")
-                    except OSError:
-                        pass
-                continue
-            except OSError:
-                break
-            if not chunk:
-                break
-            got += chunk
-    out[i] = (time.monotonic() - t0, got)
+    """One slow-loris client: ``out[i]`` = (seconds until the server closed, what it answered)."""
+    out[i] = send_slowly(port, head, every_s, filler=b"a", limit_s=30.0, idle_s=1.0)
 
 
 def test_slow_loris_bodies_get_408_without_blocking_others(chaos: Chaos, observed: dict) -> None:
