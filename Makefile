@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SYSSTAMP := $(VENV)/.system-packages
-APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 ffmpeg chromium
+APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 ffmpeg chromium nodejs
 NODE_TOOLS := tools/node_modules/.installed
 
 .PHONY: up test install system-packages clean openapi
@@ -13,13 +13,14 @@ NODE_TOOLS := tools/node_modules/.installed
 up: install
 	$(PY) -m service
 
-test: install $(NODE_TOOLS)
+test: install
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-install: $(SYSSTAMP) $(STAMP)
+install: $(SYSSTAMP) $(STAMP) $(NODE_TOOLS)
 
 # System libraries: EGL/Mesa for offscreen rendering, espeak-ng for synthetic speech, chromium for
-# the dashboard tests. Installed only when running as root and something is missing.
+# the dashboard tests, node (npm) for three.js and the glTF validator. Installed only when running as
+# root and something is missing.
 $(SYSSTAMP):
 	@mkdir -p $(VENV)
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -38,7 +39,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip check
 	@touch $@
 
-# The Khronos glTF validator (npm) used by the export tests.
+# npm packages (tools/package.json): three.js, served by the dashboard's 3D pages (no CDN, no build
+# step), and the Khronos glTF validator used by the export tests.
 $(NODE_TOOLS): tools/package.json
 	cd tools && npm install --no-audit --no-fund --silent
 	@touch $@

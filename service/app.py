@@ -339,9 +339,9 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
                                      settings.body_rate_grace_s))
     app.add_middleware(ProblemOnError)  # outermost of ours: also covers BodyLimits
 
-    from service.routes import animations, artifacts, health, jobs, session, subjects, tenants
+    from service.routes import animations, artifacts, health, jobs, session, stream, subjects, tenants
 
-    for module in (health, subjects, animations, jobs, artifacts, tenants, session):
+    for module in (health, subjects, animations, jobs, artifacts, tenants, session, stream):
         app.include_router(module.router)
     try:
         from service.dashboard import router as dashboard_router
@@ -354,6 +354,8 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     def _dispose() -> None:
         if app.state.fast_animate is not None:
             app.state.fast_animate.stop()  # animations in flight finish first
+        if getattr(app.state, "stream_engine", None) is not None:
+            app.state.stream_engine.stop()
         registry.dispose()
 
     return app

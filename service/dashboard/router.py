@@ -327,3 +327,8 @@ def app_job(request: Request, job_id: str) -> Response:
     if page is None:
         return _not_found(request, ps, "app", f"job {job_id}")
     return _render(request, "job.html", ps, "app", page=page, job=page.job)
+
+
+from service.dashboard.viewer import router as _viewer_router  # noqa: E402 - the 3D pages (viewer.py)
+
+router.include_router(_viewer_router)

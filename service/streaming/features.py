@@ -1,0 +1,265 @@
+"""Incremental featurization: PCM arriving in pieces -> the audio windows of the video frames it completes.
+
+The whole-file path (:func:`psfa.inference.generate.audio_to_windows`) featurizes the complete,
+loudness-normalised audio at once. Here each featurizer part (``logmel``, ``speechemb``) runs again on
+a short tail of the audio after every step: ``CONTEXT_MS`` of already-final audio before the first
+feature frame that is not final yet, and everything after it. A feature frame is final once
+``LOOKAHEAD_MS`` of audio past its end has arrived (:mod:`service.streaming.config`); the final frames
+then equal the whole-file features, because both parts are local in time:
+
+* the audio is scaled by one gain (:class:`RunningGain`, or a fixed ``gain_db``) and the parts run
+  with their own loudness normalisation off, which is what the whole-file call does with its gain;
+* ``speechemb`` adds a seeded dither by sample position *within the call*; a tail that starts at
+  sample ``origin`` gets the difference to the dither of its absolute position added
+  (:class:`_DitherStream`), so it sees exactly the dither the whole file saw;
+* tails start on multiples of 640 samples (40 ms: the log-mel hop, the embedding's stride), so their
+  frames line up with the whole file's;
+* at the end, ``0.5 s`` of explicit (dithered) silence follows the audio, as the whole-file call pads it.
+
+What remains different: the ``speechemb`` mel front end clips at 80 dB below the loudest mel frame
+*of its call*, so in near-silence a tail may keep a value the whole file clips (measured: at most
+~0.005 in features whose scale is ~70), and with ``RunningGain`` the gain of the early frames is
+estimated from less audio than the whole-file gain.
+
+Shapes: PCM ``(S,)`` float32 16 kHz; features ``(F, D)`` at 50 fps; windows ``(T, W, D)`` for 25 fps
+video frames (:mod:`psfa.audio.windows`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from psfa.audio.decode import SAMPLE_RATE
+from psfa.audio.features import HOP, get_featurizer
+from psfa.audio.windows import audio_windows
+from psfa.errors import UserError
+from service.streaming.config import CONTEXT_MS, LOOKAHEAD_MS
+
+#: tails start on multiples of this many samples (two feature hops: one 25 fps video frame)
+ALIGN = 2 * HOP
+#: SpeechEmbedding pads each call with this much silence on both sides before dithering it
+_EMBED_PAD = SAMPLE_RATE // 2
+#: video frames per second, feature frames per video frame
+FPS = 25.0
+_FEATURES_PER_FRAME = 2
+#: a video frame's window reaches this many feature frames past its centre frame (W = 16: 160 ms)
+_WINDOW_REACH = 8
+
+
+def streamable(name: str) -> bool:
+    """Whether every ``+``-joined part of featurizer ``name`` can run incrementally."""
+    return all(p.strip() in LOOKAHEAD_MS for p in name.split("+") if p.strip())
+
+
+def lookahead_ms(name: str) -> float:
+    """Audio needed past a video frame's time before that frame can be made: the window's 160 ms plus the
+    featurizer's own look-ahead (the algorithmic latency of streaming)."""
+    parts = [p.strip() for p in name.split("+") if p.strip()]
+    return 1000.0 * _WINDOW_REACH / (_FEATURES_PER_FRAME * FPS) + max(LOOKAHEAD_MS[p] for p in parts)
+
+
+def stream_parts(name: str) -> list:
+    """The parts of featurizer ``name`` with their loudness normalisation off (the gain is applied by
+    :class:`IncrementalWindows`). Raises UserError for a featurizer that cannot stream."""
+    if not streamable(name):
+        raise UserError(f"featurizer {name!r} cannot stream (streamable parts: {', '.join(sorted(LOOKAHEAD_MS))})",
+                        code="not-streamable")
+    return [get_featurizer(p.strip(), normalize_loudness=False) for p in name.split("+") if p.strip()]
+
+
+class RunningGain:
+    """The loudness normalisation of :func:`psfa.audio.decode.normalise_loudness`, estimated from the
+    audio so far: the speech RMS over 20 ms frames within 30 dB of the 95th-percentile frame, brought to
+    ``target_dbfs`` (gain capped at ``max_gain_db``; 0 dB until any sound has arrived)."""
+
+    def __init__(self, target_dbfs: float = -23.0, max_gain_db: float = 40.0, frame: int = HOP) -> None:
+        self.target_dbfs = target_dbfs
+        self.max_gain_db = max_gain_db
+        self.frame = frame
+        self._energy = np.zeros(0, np.float64)
+        self._rest = np.zeros(0, np.float32)
+
+    def feed(self, pcm: np.ndarray) -> None:
+        x = np.concatenate([self._rest, pcm])
+        n = x.size // self.frame
+        if n:
+            e = np.mean(np.square(x[:n * self.frame].reshape(n, self.frame), dtype=np.float64), axis=1)
+            self._energy = np.concatenate([self._energy, e])
+        self._rest = x[n * self.frame:]
+
+    def gain(self) -> float:
+        """The linear gain to apply now."""
+        if self._energy.size == 0:
+            return 1.0
+        ref = float(np.percentile(self._energy, 95))
+        if ref <= 0:
+            return 1.0
+        rms = math.sqrt(float(self._energy[self._energy >= ref * 1e-3].mean()))
+        if rms <= 1e-9:
+            return 1.0
+        return 10.0 ** (min(self.max_gain_db, self.target_dbfs - 20.0 * math.log10(rms)) / 20.0)
+
+
+class _DitherStream:
+    """The seed-0 standard-normal stream of :mod:`psfa.audio.embedding` (the same numbers whatever the
+    lengths drawn), kept from a moving start so a long stream holds only its tail."""
+
+    def __init__(self) -> None:
+        self._rng = np.random.default_rng(0)
+        self._start = 0
+        self._values = np.zeros(0, np.float32)
+
+    def span(self, start: int, stop: int) -> np.ndarray:
+        """Values ``start .. stop - 1`` (``start`` never below an earlier call's)."""
+        if start < self._start:
+            raise ValueError("the dither stream was dropped before this position")
+        have = self._start + self._values.size
+        if stop > have:
+            self._values = np.concatenate([self._values, self._rng.standard_normal(stop - have).astype(np.float32)])
+        drop = start - self._start
+        if drop:
+            self._values = self._values[drop:]
+            self._start = start
+        return self._values[:stop - start]
+
+
+@dataclass
+class Step:
+    """What one :meth:`IncrementalWindows.step` made: the windows of video frames ``first ..``."""
+
+    first: int
+    windows: np.ndarray
+    """``(t, W, D)`` float32."""
+
+
+class IncrementalWindows:
+    """Audio ``(S,)`` pushed in pieces -> windows ``(t, W, D)`` of the frames it completes, equal to
+    :func:`~psfa.inference.generate.audio_to_windows` of the whole audio (see the module docstring).
+
+    ``featurizer``: the model's featurizer (for its silence features); ``parts``: :func:`stream_parts`
+    of its name; ``gain_db``: a fixed gain, or None for :class:`RunningGain`.
+    """
+
+    def __init__(self, featurizer, parts: list, gain_db: float | None = None) -> None:
+        self.silence = np.asarray(featurizer.silence, np.float32)
+        self.parts = parts
+        self.fixed_gain = None if gain_db is None else 10.0 ** (float(gain_db) / 20.0)
+        self.running = RunningGain()
+        self.lookahead = [int(round(LOOKAHEAD_MS[p.name] * SAMPLE_RATE / 1000.0)) for p in parts]
+        self.context = max(int(round(CONTEXT_MS[p.name] * SAMPLE_RATE / 1000.0)) for p in parts)
+        self._dither = _DitherStream() if any(p.name == "speechemb" for p in parts) else None
+        self.received = 0            # samples pushed
+        self.ended = False
+        self._audio = np.zeros(0, np.float32)
+        self._audio_start = 0        # absolute sample of self._audio[0] (a multiple of ALIGN)
+        self._feats = np.zeros((0, self.silence.size), np.float32)
+        self._feat_start = 0         # absolute feature frame of self._feats[0] (even)
+        self.next_frame = 0          # the first video frame not returned yet
+
+    # -- input ---------------------------------------------------------------------------------------
+    def push(self, pcm: np.ndarray) -> None:
+        """Append audio ``(s,)`` float32 in [-1, 1]."""
+        if self.ended:
+            raise ValueError("the stream has ended")
+        pcm = np.asarray(pcm, np.float32).reshape(-1)
+        self._audio = np.concatenate([self._audio, pcm])
+        self.received += pcm.size
+        if self.fixed_gain is None:
+            self.running.feed(pcm)
+
+    def end(self) -> None:
+        """No more audio: the next :meth:`step` makes every remaining frame."""
+        self.ended = True
+
+    @property
+    def total_frames(self) -> int | None:
+        """The stream's video frame count once it ended (the whole-file convention), else None."""
+        if not self.ended:
+            return None
+        return max(1, int(np.floor(self.received / SAMPLE_RATE * FPS + 1e-6)))
+
+    def final_features(self) -> int:
+        """Feature frames that are final now."""
+        if self.ended:
+            return max(1, -(-self.received // HOP))
+        return max(0, min((self.received - la) // HOP for la in self.lookahead))
+
+    def ready_frames(self) -> int:
+        """Video frames whose windows can be made now (counted from frame 0)."""
+        if self.ended:
+            return self.total_frames or 0
+        return max(0, self.final_features() // _FEATURES_PER_FRAME - (_WINDOW_REACH // _FEATURES_PER_FRAME - 1))
+
+    def samples_needed(self, frame: int) -> int:
+        """Samples that must have arrived before video frame ``frame`` can be made (before the end)."""
+        feats = _FEATURES_PER_FRAME * frame + _WINDOW_REACH
+        return feats * HOP + max(self.lookahead)
+
+    # -- work ----------------------------------------------------------------------------------------
+    def step(self) -> Step:
+        """Featurize what arrived and return the windows of the frames completed since the last step."""
+        first = self.next_frame
+        ready = self.ready_frames()
+        if ready <= first:
+            return Step(first, np.zeros((0, 16, self.silence.size), np.float32))
+        self._featurize(self.final_features())
+        windows = audio_windows(self._feats, ready - first, self.silence,
+                                first_frame=first - self._feat_start // _FEATURES_PER_FRAME)
+        self.next_frame = ready
+        self._trim()
+        return Step(first, windows)
+
+    def gain(self) -> float:
+        return self.fixed_gain if self.fixed_gain is not None else self.running.gain()
+
+    def _featurize(self, upto: int) -> None:
+        """Make feature frames up to ``upto`` (absolute, exclusive) final."""
+        have = self._feat_start + len(self._feats)
+        if upto <= have:
+            return
+        start = self._audio_start
+        seg = self._audio * np.float32(self.gain())
+        if self.ended:
+            seg = np.concatenate([seg, np.zeros(_EMBED_PAD, np.float32)])
+        outs = []
+        for part in self.parts:
+            x = seg
+            if part.name == "speechemb":
+                x = seg + self._dither_correction(part, start, seg.size)
+            f = np.asarray(part(x), np.float32)
+            lo, hi = have - start // HOP, upto - start // HOP
+            if f.shape[0] < hi:
+                f = np.concatenate([f, np.repeat(part.silence[None].astype(np.float32), hi - f.shape[0], 0)])
+            outs.append(f[lo:hi])
+        self._feats = np.concatenate([self._feats, np.concatenate(outs, axis=1)], axis=0)
+
+    def _dither_correction(self, part, start: int, n: int) -> np.ndarray:
+        """What turns the dither a call starting at sample 0 adds into the dither at ``start ..``."""
+        from psfa.audio.embedding import _dither
+
+        scale = np.float32(10.0 ** (part.cfg.dither_dbfs / 20.0))
+        absolute = self._dither.span(_EMBED_PAD + start, _EMBED_PAD + start + n)
+        return (absolute - _dither(_EMBED_PAD + n)[_EMBED_PAD:]) * scale
+
+    def _trim(self) -> None:
+        """Drop features no later window reads and audio no later tail needs."""
+        keep_feat = max(0, _FEATURES_PER_FRAME * self.next_frame - _WINDOW_REACH - 2)
+        keep_feat -= keep_feat % _FEATURES_PER_FRAME
+        if keep_feat > self._feat_start:
+            self._feats = self._feats[keep_feat - self._feat_start:]
+            self._feat_start = keep_feat
+        final = self._feat_start + len(self._feats)
+        keep_audio = max(0, final * HOP - self.context)
+        keep_audio -= keep_audio % ALIGN
+        if keep_audio > self._audio_start:
+            self._audio = self._audio[keep_audio - self._audio_start:]
+            self._audio_start = keep_audio
+
+    @property
+    def buffered_samples(self) -> int:
+        """Audio received beyond what the frames made so far and the look-ahead of the next one needed:
+        what waits for the next step."""
+        return max(0, self.received - self.samples_needed(self.next_frame) + ALIGN)
