@@ -1,8 +1,9 @@
 """The ``psfa`` command line. Thin: each sub-command lives in ``psfa/commands/<name>.py``.
 
 A command module defines ``register(subparsers)``, which adds its parser and sets ``func`` to a
-callable taking the parsed namespace and returning the exit code. Errors the user can fix are raised
-as :class:`psfa.errors.UserError` and printed as one line with exit code 2.
+callable taking the parsed namespace and returning the exit code (modules named ``_*`` are helpers
+shared by commands). Errors the user can fix are raised as :class:`psfa.errors.UserError` and printed
+as one line with exit code 2.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(psfa.commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):  # helpers shared by commands, not commands
+            continue
         module = importlib.import_module(f"psfa.commands.{info.name}")
         module.register(sub)
     return parser

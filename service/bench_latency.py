@@ -48,7 +48,7 @@ SHARED = Path(os.environ.get("PSFA_SHARED_DATA", REPO.parent / "shared" / "data"
 _SEED = r"""
 import json, shutil, sys
 from pathlib import Path
-from psfa.inference.pipeline import default_base_model
+from psfa.pipeline import default_base_model
 from psfa.settings import Settings
 from service.registry.db import Registry
 from service.registry.models import StyleVersion, Subject

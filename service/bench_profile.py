@@ -153,7 +153,7 @@ def profile(work: Path, repeats: int = 20) -> dict:
     from psfa.audio.embedding import SpeechEmbedding
     from psfa.audio.features import get_featurizer
     from psfa.inference.generate import audio_to_windows, generate
-    from psfa.inference.pipeline import animate_loaded, default_base_model
+    from psfa.pipeline import animate_loaded, default_base_model
     from psfa.training.checkpoint import load_checkpoint
     from service.media import check_audio
     from worker.celery_app import EMBEDDED_POLL_S

@@ -74,7 +74,7 @@ def concurrent_realtime(url: str, key: str, audio: np.ndarray, n: int) -> dict:
 
 def equality(url: str, key: str, audio: np.ndarray) -> dict:
     from psfa.audio.decode import normalise_loudness
-    from psfa.inference.pipeline import animate, default_base_model
+    from psfa.pipeline import animate, default_base_model
     from service.streaming.client import stream_audio
 
     whole = animate(audio, default_base_model(), np.zeros(32, np.float32), precision="fp32").displacements

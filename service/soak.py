@@ -137,7 +137,7 @@ def _wav_bytes(seconds: float) -> bytes:
 def seed_subject(data_dir: Path, tenant_id: str) -> None:
     """A ready subject whose style version is the shipped base checkpoint (uploaded through the
     artifact store interface, so any configured store works), with a zero style code."""
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
     from psfa.settings import Settings
     from service.registry.db import Registry
     from service.registry.models import StyleVersion, Subject

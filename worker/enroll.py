@@ -30,7 +30,7 @@ def style_version_id(job_id: str) -> str:
 
 
 def run_enroll(run: JobRun) -> None:
-    from psfa.inference import pipeline
+    from psfa import pipeline
 
     ctx, job = run.ctx, run.job
     assert job is not None
@@ -85,7 +85,7 @@ def run_enroll(run: JobRun) -> None:
     run.succeed(output)
 
 
-#: share of the pipeline's window that tracking takes (psfa.inference.pipeline reports track as 0-0.3)
+#: share of the pipeline's window that tracking takes (psfa.pipeline reports track as 0-0.3)
 TRACK_SHARE = 0.3
 COMPLETE_MARKER = "complete.json"
 
@@ -132,7 +132,7 @@ def _register(ctx: WorkerContext, job: Job, sv_id: str, ck_key: str, result) -> 
 
 def _preview(run: JobRun, sv_id: str, result) -> str:
     """Render the new style saying the reference sentence; store it as the subject's artifact."""
-    from psfa.inference import pipeline
+    from psfa import pipeline
     from psfa.render import render_mp4
 
     from worker.tts import REFERENCE_SENTENCE, synthesize

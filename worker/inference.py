@@ -1,6 +1,6 @@
 """Animation with the model loaded once per worker process.
 
-``psfa.inference.pipeline.animate`` loads its checkpoint on every call (~0.3 s even for the tiny
+``psfa.pipeline.animate`` loads its checkpoint on every call (~0.3 s even for the tiny
 network here); the worker keeps the loaded checkpoint and featurizer in the process's LRU
 (:meth:`worker.context.WorkerContext.cached_model`) and calls ``pipeline.animate_loaded`` with them.
 """
@@ -23,7 +23,7 @@ def load(ctx: WorkerContext, checkpoint_dir: Path):
 def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_code, progress=None):
     """Speech ``(S,)`` 16 kHz -> Animation at 25 fps (as ``pipeline.animate``, with cached models)."""
     from psfa.audio.features import get_featurizer
-    from psfa.inference.pipeline import animate_loaded
+    from psfa.pipeline import animate_loaded
 
     ctx.warm.wait()  # a warm-up in progress loads these models: wait for it rather than load them twice
     ck = load(ctx, checkpoint_dir)

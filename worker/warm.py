@@ -48,7 +48,7 @@ def warm_up(ctx: WorkerContext) -> dict[str, Any]:
     """Load the base featurizer and the current styles' models (see the module docstring); returns
     ``{"warm": True, "models": [...], "seconds": s}`` (``warm`` False with ``error`` when loading failed)."""
     from psfa.audio.features import get_featurizer
-    from psfa.inference.pipeline import animate_loaded, default_base_model
+    from psfa.pipeline import animate_loaded, default_base_model
     from psfa.training.checkpoint import read_meta
 
     from worker import inference as cached

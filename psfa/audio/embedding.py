@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
-from psfa.audio.features import FEATURE_FPS, num_feature_frames
+from psfa.audio.frames import FEATURE_FPS, num_feature_frames
 from psfa.errors import UserError
 
 log = logging.getLogger(__name__)

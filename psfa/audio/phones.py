@@ -14,7 +14,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
-from psfa.audio.features import FEATURE_FPS, num_feature_frames
+from psfa.audio.espeak import get_engine
+from psfa.audio.frames import FEATURE_FPS, num_feature_frames
+from psfa.audio.transcript import normalise_transcript
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +49,6 @@ class PhonesConfig:
 
 def espeak_pronunciation(word: str) -> str | None:
     """ARPAbet pronunciation of ``word`` from espeak-ng's phonemiser (``None`` if it yields nothing)."""
-    from psfa.audio.espeak import get_engine
-
     parts = [get_engine().text_to_phonemes(word)]
     arpa = []
     for ph in " ".join(parts).split():
@@ -105,8 +105,6 @@ class Phones:
 
     def align(self, audio: np.ndarray, transcript: str) -> list[tuple[str, float, float]]:
         """Forced phone alignment: ``[(ARPAbet phone, start_s, end_s)]``; ``[]`` when it fails."""
-        from psfa.data.clip import normalise_transcript
-
         words = normalise_transcript(transcript).split()
         if not words:
             return []

@@ -170,7 +170,7 @@ def bilabial_rise(weights: np.ndarray, spans: list[tuple[int, int]], margin: int
 
 def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
     """Figures of one tracked recording (see the module docstring)."""
-    from psfa.bench.metrics import pearson
+    from psfa.stats import pearson
     from psfa.export.animation import Animation
     from psfa.export.arkit import ArkitSolver, build_basis, solve_animation
 

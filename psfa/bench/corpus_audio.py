@@ -118,7 +118,8 @@ def bench_features(quick: bool, speech) -> dict:
 
 
 def bench_pairing(corpus_root: Path, quick: bool) -> dict:
-    from psfa.audio.features import LogMel, corpus_features
+    from psfa.audio.features import LogMel
+    from psfa.data.features import corpus_features
     from psfa.data.corpus import Corpus
     from psfa.data.dtw import video_time_map
     from psfa.data.sampler import PairSampler
@@ -195,7 +196,8 @@ def bench_domain_gap(corpus_root: Path, quick: bool) -> dict:
     the share of frames where the phones featurizer's output is speech (non-SIL) on real clips.
     """
     from psfa.audio.decode import load_audio
-    from psfa.audio.features import LogMel, corpus_features
+    from psfa.audio.features import LogMel
+    from psfa.data.features import corpus_features
     from psfa.data.corpus import Corpus
 
     root = _shared_data()

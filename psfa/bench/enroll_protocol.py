@@ -3,7 +3,7 @@
 For every base model given (today's shipped one and a candidate, say) and every person of the
 protocol (``psfa/bench/data/enroll_protocol.json``: same-session, cross-session, cross-take and
 non-English persons, none of them in a shipped corpus), this runs exactly what the service runs:
-``psfa.inference.pipeline.enroll`` with the ``fast`` preset on the training video (fine-tuning the base
+``psfa.pipeline.enroll`` with the ``fast`` preset on the training video (fine-tuning the base
 with the service's auxiliary corpora), then the validation clip's audio through the enrolled model in
 the person's own style, and scores it against the tracking of the validation clip:
 
@@ -134,7 +134,7 @@ def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
 
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
     from psfa.bench.real import concat_recordings
-    from psfa.inference.pipeline import enroll
+    from psfa.pipeline import enroll
     from psfa.settings import get_settings
     from psfa.training.checkpoint import load_checkpoint
 
@@ -182,7 +182,7 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
 
 
 def _offset_reference(cfg: EnrollProtocolConfig):
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
     from psfa.training.checkpoint import load_checkpoint
 
     if cfg.offset_reference is None:

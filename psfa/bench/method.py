@@ -146,7 +146,7 @@ def _split_corpus(src, train_dir: Path, test_ids: set[str]):
 
 def held_out_split(corpus, per_subject: int) -> set[str]:
     """Hold out, per subject, ``per_subject`` sentences that at least one other subject also says in training."""
-    from psfa.data.clip import normalise_transcript
+    from psfa.audio.transcript import normalise_transcript
 
     texts: dict[str, set[str]] = {}
     for info in corpus.infos:
@@ -166,7 +166,8 @@ def held_out_split(corpus, per_subject: int) -> set[str]:
 
 def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> dict:
     """Mean vertex error (mm) of style swaps on held-out clips against the generator's exact restyling."""
-    from psfa.audio.features import corpus_features, get_featurizer
+    from psfa.audio.features import get_featurizer
+    from psfa.data.features import corpus_features
     from psfa.audio.windows import audio_windows
     from psfa.data.synth import corpus_subjects, restyle
     from psfa.inference.generate import generate
@@ -328,7 +329,7 @@ def synthetic_recording(seconds: float, seed: int = 7):
 
 
 def fast_enroll_time(work: Path, seconds: float, base_model: Path) -> dict:
-    from psfa.inference.pipeline import enroll
+    from psfa.pipeline import enroll
 
     rec, _ = synthetic_recording(seconds)
     stages: dict[str, float] = {}
@@ -352,7 +353,7 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
     speed run; ``psfa bench swap`` runs it over several seeds.
     """
     from psfa.data.synth import make_corpus
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
     from psfa.topology import get_topology
 
     out_dir = Path(out_dir)

@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from psfa.stats import pearson
 from psfa.topology import Topology
 
 
@@ -157,13 +158,6 @@ def nearest_style_accuracy(codes: np.ndarray, labels: list[str], references: dic
 
 
 # What a user sees --------------------------------------------------------------------------------
-def pearson(a: np.ndarray, b: np.ndarray) -> float:
-    """Pearson correlation; NaN for fewer than 3 values or a constant side."""
-    if len(a) < 3 or float(np.std(a)) < 1e-6 or float(np.std(b)) < 1e-6:  # float32 constants are not exact
-        return float("nan")
-    return float(np.corrcoef(a, b)[0, 1])
-
-
 def lagged_correlation(gt: np.ndarray, pred: np.ndarray, max_lag: int = 5) -> tuple[float, int]:
     """Best Pearson correlation of ``pred`` shifted by -max_lag..max_lag frames against ``gt``, and the lag.
 

@@ -25,8 +25,8 @@ import numpy as np
 from psfa.audio.augment import add_noise
 from psfa.audio.features import get_featurizer
 from psfa.audio.windows import audio_windows
-from psfa.bench.metrics import pearson
 from psfa.data.corpus import Corpus
+from psfa.stats import pearson
 from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)

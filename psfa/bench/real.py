@@ -154,7 +154,7 @@ def concat_recordings(recs: list):
 
 def enroll_variant(person: Person, train_recs: list, aux: list[Corpus], work: Path) -> TrainedVariant:
     """The ``service`` variant: exactly what the enroll job does (``fast``: fine-tune the shipped base model)."""
-    from psfa.inference.pipeline import enroll
+    from psfa.pipeline import enroll
     from psfa.training.checkpoint import load_checkpoint
 
     t0 = time.perf_counter()
@@ -183,7 +183,7 @@ def person_corpus(person: Person, recordings: list, root: Path) -> Corpus:
 
 def synthetic_aux(cfg: RealQualityConfig, work_dir: Path) -> Corpus:
     """The synthetic auxiliary corpus: the service's own default at the default size."""
-    from psfa.inference.pipeline import default_aux_corpus
+    from psfa.pipeline import default_aux_corpus
 
     if cfg.size == "default":
         made = default_aux_corpus(work_dir)

@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from psfa.data.corpus import atomic_write_bytes
+from psfa.files import atomic_write_bytes
 
 #: The paper's AVD-L ordering on its subjects (Table 6): lower is better, left to right.
 PAPER_ORDER = ("full", "style-embedding", "baseline", "naive-style-encoder")

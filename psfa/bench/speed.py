@@ -64,7 +64,7 @@ def _topic_kwargs(topic: str, module) -> tuple[dict, str]:
 
     if topic != "method" or "parts" not in inspect.signature(module.run).parameters:
         return {}, ""
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
 
     if (default_base_model() / "meta.json").is_file():
         return {}, ""
@@ -105,7 +105,7 @@ def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None,
     from psfa.bench import plots
     from psfa.bench.machine import describe, peak_matmul_flops
     from psfa.bench.network import measure_network, precision_error
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
     from psfa.bench.speed_report import headline_rows, speed_markdown
 
     report = progress or (lambda stage, fraction: None)

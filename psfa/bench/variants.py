@@ -114,7 +114,7 @@ def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subj
 
 # Driving the models -----------------------------------------------------------------------------
 def clip_windows(corpus: Corpus, clip_id: str, featurizer, num_frames: int) -> np.ndarray:
-    from psfa.audio.features import corpus_features
+    from psfa.data.features import corpus_features
     from psfa.audio.windows import audio_windows
 
     return audio_windows(corpus_features(corpus, clip_id, featurizer), num_frames, featurizer.silence)

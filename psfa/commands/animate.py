@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def resolve_style(spec: str | None, checkpoint: Path) -> list[float] | None:
-    from psfa.inference.pipeline import read_style
+    from psfa.pipeline import read_style
     from psfa.training.checkpoint import read_meta
 
     meta = read_meta(checkpoint)
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from psfa.audio.decode import load_audio
-    from psfa.inference.pipeline import animate, default_base_model, read_style
+    from psfa.pipeline import animate, default_base_model, read_style
     from psfa.inference.style import interpolate_styles
     from psfa.progress import progress_bar
 

@@ -180,7 +180,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     from psfa.bench.enroll_protocol import EnrollProtocolConfig, enroll_markdown, load_protocol, run_enroll_protocol
     from psfa.bench.machine import describe
     from psfa.bench.report import write_markdown, write_results
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
 
     out = args.out or DEFAULT_OUT / "quality-enroll"
     if args.merge:

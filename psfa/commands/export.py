@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from psfa.errors import UserError
     from psfa.export import write
     from psfa.export.gltf import GlbConfig
-    from psfa.export.inputs import load_animation
+    from psfa.commands._inputs import load_animation
 
     fmt = args.format or {".glb": "glb", ".npz": "npz"}.get(args.out.suffix.lower())
     if fmt is None:

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from psfa.data.corpus import Corpus, CorpusError
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
     from psfa.training.loop import train
     from psfa.training.presets import get_preset
 

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from psfa.audio.transcript import normalise_transcript
+
 #: Motion frame rate of every clip (the paper's 25 fps).
 FPS = 25.0
 #: Audio sample rate of every clip (mono).
@@ -20,11 +22,6 @@ def check_id(value: str, what: str) -> str:
     if not _ID_RE.match(value):
         raise ValueError(f"{what} {value!r} must match {_ID_RE.pattern}")
     return value
-
-
-def normalise_transcript(text: str) -> str:
-    """Lower case, letters, digits and apostrophes only, single spaces (for same-sentence pairing)."""
-    return " ".join(re.sub(r"[^a-z0-9' ]+", " ", text.lower()).split())
 
 
 @dataclass

@@ -13,9 +13,8 @@ Writes go through a temporary file and an atomic rename, so a crash never leaves
 
 from __future__ import annotations
 
+import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -23,28 +22,13 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from psfa.data.clip import FPS, SAMPLE_RATE, Clip
+from psfa.files import atomic_write_bytes, atomic_write_json
 
 FORMAT_VERSION = 1
 
 
 class CorpusError(ValueError):
     """The corpus folder is missing, malformed, or mixes topologies."""
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: Path, obj: object) -> None:
-    atomic_write_bytes(path, json.dumps(obj, indent=1, sort_keys=True).encode())
 
 
 @dataclass(frozen=True)
@@ -100,8 +84,6 @@ class Corpus:
 
     def add_many(self, clips: Iterable[Clip]) -> list[ClipInfo]:
         """Store several clips (any iterable, e.g. a generator), then rewrite the index once."""
-        import io
-
         infos = []
         for clip in clips:
             if clip.topology != self.topology:
@@ -171,4 +153,4 @@ class Corpus:
         return sum(c.seconds for c in self.infos) / 60.0
 
 
-__all__ = ["Corpus", "CorpusError", "ClipInfo", "atomic_write_json", "atomic_write_bytes", "SAMPLE_RATE"]
+__all__ = ["Corpus", "CorpusError", "ClipInfo", "SAMPLE_RATE"]

@@ -16,8 +16,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from psfa.data.corpus import Corpus, atomic_write_bytes
+from psfa.audio.transcript import normalise_transcript
+from psfa.data.corpus import Corpus
 from psfa.data.dtw import video_time_map
+from psfa.data.features import corpus_features
+from psfa.files import atomic_write_bytes
 
 if TYPE_CHECKING:
     from psfa.audio.features import Featurizer
@@ -37,8 +40,6 @@ class ClipRef:
 
 
 def clip_refs(corpora: list[Corpus]) -> list[ClipRef]:
-    from psfa.data.clip import normalise_transcript
-
     return [ClipRef(k, c.id, c.subject, normalise_transcript(c.transcript), c.frames)
             for k, corpus in enumerate(corpora) for c in corpus.infos]
 
@@ -79,8 +80,6 @@ class AlignmentCache:
         """Log-mel frames of a clip (from the corpus cache, kept in memory)."""
         key = (ref.corpus, ref.id)
         if key not in self._features:
-            from psfa.audio.features import corpus_features
-
             self._features[key] = corpus_features(self.corpora[ref.corpus], ref.id, self.featurizer)
         return self._features[key]
 

@@ -17,10 +17,11 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
-from psfa.audio.features import Featurizer, LogMel, augmented_features, corpus_features
+from psfa.audio.features import Featurizer, LogMel
 from psfa.audio.windows import audio_windows
 from psfa.data.corpus import Corpus, CorpusError
 from psfa.data.dtw import warp
+from psfa.data.features import augmented_features, corpus_features
 from psfa.data.pairing import AlignmentCache, ClipRef, clip_refs, peer_groups
 from psfa.topology import get_topology
 

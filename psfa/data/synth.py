@@ -13,6 +13,7 @@ exists: :func:`restyle` renders a clip's own timeline in another subject's style
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass, field
@@ -25,8 +26,9 @@ from psfa.audio.decode import resample_audio
 from psfa.audio.espeak import Utterance, Voice, synth, synth_many
 from psfa.data.articulation import FaceRig, Style, articulate, rig_for
 from psfa.data.clip import FPS, SAMPLE_RATE, Clip
-from psfa.data.corpus import Corpus, atomic_write_json
+from psfa.data.corpus import Corpus, CorpusError
 from psfa.data.sentences import NUM_COMMON, SENTENCES
+from psfa.files import atomic_write_json
 from psfa.topology import DEFAULT_TOPOLOGY
 
 log = logging.getLogger(__name__)
@@ -170,8 +172,6 @@ def synthesize_corpus(out_dir: Path | str, config: SynthConfig = SynthConfig(),
     """Write a synthetic corpus to ``out_dir`` (a new or empty folder) and return it."""
     out_dir = Path(out_dir)
     if (out_dir / "index.json").exists():
-        from psfa.data.corpus import CorpusError
-
         raise CorpusError(f"{out_dir} already holds a corpus; choose a new folder")
     subjects = make_subjects(config)
     assignment = assign_sentences(config.subjects, config.sentences, np.random.default_rng([config.seed, 3]))
@@ -210,8 +210,6 @@ def synthesize_corpus(out_dir: Path | str, config: SynthConfig = SynthConfig(),
 
 def corpus_subjects(corpus: Corpus) -> dict[str, Subject]:
     """The subject profiles stored in a synthetic corpus's ``meta.json``."""
-    import json
-
     meta = json.loads((corpus.root / "meta.json").read_text())
     return {s["id"]: Subject.from_dict(s) for s in meta.get("subjects", [])}
 

@@ -1,1 +1,2 @@
-"""Inference: style codes, audio -> animation (whole or streaming), and the enroll / animate pipeline."""
+"""Inference: running a model (generation whole or streaming, style codes, precision, the audio/video
+offset). The enroll / animate product flow is :mod:`psfa.pipeline`."""

@@ -20,6 +20,13 @@ import numpy as np
 
 from psfa.errors import UserError
 from psfa.export.animation import Animation
+from psfa.export.arkit import solve_animation
+from psfa.export.arkit.reference import reference_lip_gap
+from psfa.render.encoder import Mp4Writer
+from psfa.render.overlay import Blender, text_overlay
+from psfa.render.video import VideoConfig, open_renderer
+from psfa.stats import pearson
+from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)
 
@@ -33,13 +40,6 @@ def render_arkit_mp4(animation: Animation, face, out_path: Path | str, size: int
         config: a :class:`~psfa.render.video.VideoConfig` (look, encoder, backend).
         solver_config: an :class:`~psfa.export.arkit.ArkitConfig` for the solve.
     """
-    from psfa.bench.metrics import pearson
-    from psfa.export.arkit import solve_animation
-    from psfa.export.arkit.reference import reference_lip_gap
-    from psfa.render.encoder import Mp4Writer
-    from psfa.render.overlay import Blender, text_overlay
-    from psfa.render.video import VideoConfig, open_renderer
-
     cfg = config or VideoConfig()
     try:
         rcfg = replace(cfg.render, size=int(size))
@@ -87,8 +87,6 @@ def render_arkit_mp4(animation: Animation, face, out_path: Path | str, size: int
 
 
 def _topology_gap(animation: Animation, vertices: np.ndarray) -> np.ndarray:
-    from psfa.topology import get_topology
-
     return get_topology(animation.topology).lip_gap(vertices)
 
 

@@ -7,6 +7,7 @@ speech pauses, each with its slice of the pocketsphinx transcript for same-sente
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import replace
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 from psfa.data.corpus import ClipInfo, Corpus
 from psfa.errors import InputMediaError
+from psfa.files import atomic_write_json
 from psfa.tracking.config import TrackConfig
 from psfa.tracking.pipeline import track
 from psfa.tracking.recording import safe_stem
@@ -73,10 +75,6 @@ def add_manifest_rows(corpus_dir: Path | str, rows: Sequence["ManifestRow"],
     model card reads to name its sources; a second call skips those videos. A video that cannot be
     used (too short, no face) is logged and listed with ``skipped`` and its reason. Returns the added clips.
     """
-    import json
-
-    from psfa.data.corpus import atomic_write_json
-
     corpus_dir = Path(corpus_dir)
     ledger = corpus_dir / "sources.json"
     done: list[dict] = json.loads(ledger.read_text()) if ledger.is_file() else []

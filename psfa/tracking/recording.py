@@ -9,6 +9,7 @@ On disk (a folder)::
 
 from __future__ import annotations
 
+import io
 import json
 import re
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from psfa.data.clip import FPS, SAMPLE_RATE, Clip
-from psfa.data.corpus import atomic_write_bytes, atomic_write_json
+from psfa.files import atomic_write_bytes, atomic_write_json
 from psfa.tracking.asr import words_between
 from psfa.tracking.segment import SegmentConfig, split_pieces
 
@@ -101,8 +102,6 @@ class Recording:
     # Persistence --------------------------------------------------------------------------------
     def save(self, directory: Path | str) -> Path:
         """Write ``recording.npz`` and ``meta.json`` into ``directory`` (created); returns it."""
-        import io
-
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()

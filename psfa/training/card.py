@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from psfa.files import atomic_write_bytes
+
 
 def model_card(meta: dict) -> str:
     """Markdown for ``meta`` (a checkpoint's ``meta.json``)."""
@@ -47,8 +49,6 @@ def model_card(meta: dict) -> str:
 
 
 def write_model_card(out_dir: Path, meta: dict) -> Path:
-    from psfa.data.corpus import atomic_write_bytes
-
     path = Path(out_dir) / "MODEL_CARD.md"
     atomic_write_bytes(path, model_card(meta).encode())
     return path

@@ -20,10 +20,10 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 import psfa
-from psfa.data.corpus import atomic_write_json
 from psfa.errors import UserError
+from psfa.files import atomic_write_json
 from psfa.models.joint import JointModel, ModelConfig, build_model
-from psfa.topology import Topology, TopologyError
+from psfa.topology import Topology, TopologyError, get_topology
 from psfa.training.presets import TrainConfig
 
 log = logging.getLogger(__name__)
@@ -179,8 +179,6 @@ def _load_topology(path: Path, meta: dict) -> Topology:
         if file.is_file():
             topology = _read_topology(file, topo_meta)
         else:
-            from psfa.topology import get_topology
-
             topology = get_topology(topo_meta["name"])
     except (TopologyError, SafetensorError, OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"topology of checkpoint {path} is unreadable: {exc}") from exc

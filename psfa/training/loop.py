@@ -12,8 +12,12 @@ from typing import Callable
 import numpy as np
 import torch
 
-from psfa.data.corpus import Corpus, atomic_write_json
+from psfa.audio.features import get_featurizer
+from psfa.data.corpus import Corpus
+from psfa.data.sampler import PairSampler
 from psfa.errors import UserError
+from psfa.inference.offset import model_lag_ms
+from psfa.inference.style import subject_styles
 from psfa.models.joint import JointModel, build_model
 from psfa.topology import Topology, get_topology
 from psfa.training.basis import collect_frames, pca_basis
@@ -71,8 +75,6 @@ def _open_topology(corpora: list[Corpus]) -> Topology:
 
 
 def make_sampler(corpora: list[Corpus], featurizer, config: TrainConfig, subjects: list[str] | None):
-    from psfa.data.sampler import PairSampler
-
     return PairSampler(corpora, featurizer, batch_pairs=config.batch_pairs, window=config.window,
                        history=config.history, hop=config.hop, seed=config.seed, subjects=subjects,
                        augment=config.augment, repeats=config.corpus_repeats,
@@ -125,8 +127,6 @@ def train(config: TrainConfig, corpora: list[Corpus], out_dir: Path | str, *, in
 
 
 def _train(config, corpora, out_dir, init, subjects, progress, resume, device, identity, extra_meta) -> TrainResult:
-    from psfa.audio.features import get_featurizer
-
     report = progress or (lambda stage, fraction: None)
     report("prepare", 0.0)
     seed_everything(config.seed)
@@ -239,8 +239,6 @@ def _summary(history: list[dict[str, float]]) -> dict:
 
 
 def _save(out_dir, model, config, topology, corpora, sampler, history, identity, extra_meta, optimizer, state) -> dict:
-    from psfa.inference.style import subject_styles
-
     metrics = _summary(history)
     meta = {
         "preset": config.name,
@@ -253,8 +251,6 @@ def _save(out_dir, model, config, topology, corpora, sampler, history, identity,
         "train_state": state,
     }
     if state.get("done") and config.init == "scratch" and model.decomposition.has_style:
-        from psfa.inference.offset import model_lag_ms
-
         meta["av_lag"] = model_lag_ms(model.eval(), sampler.featurizer, meta["styles"], corpora, topology)
         meta["av_lag_ms"] = meta["av_lag"]["av_lag_ms"]
     meta.update(extra_meta or {})

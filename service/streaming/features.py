@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE
-from psfa.audio.features import HOP, get_featurizer
+from psfa.audio.features import get_featurizer
+from psfa.audio.frames import HOP
 from psfa.audio.windows import audio_windows
 from psfa.errors import UserError
 from service.streaming.config import CONTEXT_MS, LOOKAHEAD_MS

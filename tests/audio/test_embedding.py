@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from psfa.audio.features import get_featurizer, num_feature_frames
+from psfa.audio.features import get_featurizer
+from psfa.audio.frames import num_feature_frames
 
 
 def _burst(at_s: float, total_s: float = 3.0) -> np.ndarray:

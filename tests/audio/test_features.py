@@ -3,7 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from psfa.audio.features import LogMel, corpus_features, get_featurizer, num_feature_frames
+from psfa.audio.features import LogMel, get_featurizer
+from psfa.audio.frames import num_feature_frames
 from psfa.audio.windows import audio_windows, window_positions
 from psfa.errors import UserError
 
@@ -90,40 +91,6 @@ def test_unknown_featurizer_and_concat() -> None:
     assert f.dim == 80 and f.silence.shape == (80,)
     x = f(_burst(0.3, total=0.5))
     assert x.shape == (25, 80)
-
-
-def test_corpus_features_cache(tmp_path) -> None:
-    from psfa.data import Clip, Corpus
-
-    c = Corpus.create(tmp_path / "c", "toy")
-    c.add(Clip(subject="s", sentence="a", transcript="", audio=_burst(0.2, total=1.0),
-               displacements=np.zeros((25, 2, 3)), topology="toy"))
-    f = LogMel()
-    x = corpus_features(c, "s__a", f)
-    path = c.feature_dir("logmel") / "s__a.npy"
-    assert path.is_file() and np.array_equal(np.load(path), x)
-    np.save(path, x + 1)  # a cached file is used as is ...
-    assert np.array_equal(corpus_features(c, "s__a", f), x + 1)
-    changed = LogMel(n_mels=40, fmax=7000.0)  # ... until the settings change
-    y = corpus_features(c, "s__a", changed)
-    assert not np.array_equal(y, x + 1) and y.shape == x.shape
-
-
-
-def test_corpus_features_on_a_read_only_corpus(tmp_path, monkeypatch) -> None:
-    import psfa.data.corpus as corpus_mod
-    from psfa.data import Clip, Corpus
-
-    c = Corpus.create(tmp_path / "ro", "toy")
-    c.add(Clip(subject="s", sentence="a", transcript="", audio=_burst(0.2, total=1.0),
-               displacements=np.zeros((25, 2, 3)), topology="toy"))
-
-    def refuse(path, data):
-        raise PermissionError(13, "read-only file system", str(path))
-
-    monkeypatch.setattr(corpus_mod, "atomic_write_bytes", refuse)
-    x = corpus_features(Corpus(c.root), "s__a", LogMel())
-    assert x.shape == (50, 40) and not any((c.root / "features").glob("**/*.npy"))
 
 
 class _Ones:

@@ -52,7 +52,7 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
     path = tmp_path / "protocol.json"
     path.write_text(json.dumps(spec))
     persons, _ = load_protocol(shared_data, path=path)
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
 
     res = run_enroll_protocol({"shipped": default_base_model()}, persons, tmp_path / "work", tmp_path / "out",
                               EnrollProtocolConfig(preset="tiny", render_seconds=1.0, render_size=96))

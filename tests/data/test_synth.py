@@ -120,7 +120,7 @@ def test_anticipation_and_smoothness_change_timing() -> None:
 
 
 def test_sentence_pool() -> None:
-    from psfa.data.clip import normalise_transcript
+    from psfa.audio.transcript import normalise_transcript
     from psfa.data.sentences import SENTENCES
 
     normalised = [normalise_transcript(s) for s in SENTENCES]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from psfa.inference.pipeline import default_base_model
+from psfa.pipeline import default_base_model
 from psfa.training.checkpoint import load_checkpoint
 from psfa.training.presets import get_preset
 
@@ -17,7 +17,7 @@ def test_shipped_base_model_is_usable(settings_env):
     ck = load_checkpoint(path)
     assert ck.model.config == get_preset("base").model and ck.topology.name == "mediapipe468"
     assert ck.meta["preset"] == "base" and ck.meta["styles"]
-    from psfa.inference.pipeline import animate
+    from psfa.pipeline import animate
 
     audio = (0.05 * np.random.default_rng(0).standard_normal(16000)).astype(np.float32)
     anim = animate(audio, path, next(iter(ck.meta["styles"].values())))

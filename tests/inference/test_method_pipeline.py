@@ -19,7 +19,7 @@ def recording():
 
 
 def test_enroll_tiny_then_animate(recording, tmp_path):
-    from psfa.inference.pipeline import animate, enroll, read_style
+    from psfa.pipeline import animate, enroll, read_style
 
     seen = []
     t0 = time.perf_counter()

@@ -64,7 +64,7 @@ def ted(shared_data):
 def test_the_shipped_base_recovers_a_shifted_soundtrack(ted, delay_ms, settings_env):
     """Copies of a real clip with the audio moved by -200..+200 ms: the enroll job's estimate finds it."""
     from psfa.inference.offset import correct_offset, estimate_offset
-    from psfa.inference.pipeline import default_base_model
+    from psfa.pipeline import default_base_model
     from psfa.training.checkpoint import load_checkpoint
 
     ck = load_checkpoint(default_base_model())

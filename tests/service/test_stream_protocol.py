@@ -180,7 +180,7 @@ def stream_audio(conn, hello: dict, audio: np.ndarray, sizes, ahead_s: float = 0
 @pytest.mark.slow
 def test_streamed_frames_equal_the_whole_file_animation(api, sub, shared_data) -> None:
     from psfa.audio.decode import load_audio, normalise_loudness
-    from psfa.inference.pipeline import animate
+    from psfa.pipeline import animate
 
     audio = load_audio(shared_data / "audio" / "a_en_ljspeech_LJ001-0001.wav")
     audio = (np.round(audio * 32767) / 32767).astype(np.float32)[: 16000 * 6]  # what PCM16 carries

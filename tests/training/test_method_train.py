@@ -77,7 +77,7 @@ def test_a_time_cap_is_reported_not_hidden(synth_corpus, tmp_path):
 def test_model_card_names_the_corpora_sources(synth_corpus, tmp_path):
     import shutil
 
-    from psfa.data.corpus import atomic_write_json
+    from psfa.files import atomic_write_json
 
     aux = tmp_path / "aux"
     shutil.copytree(synth_corpus.root, aux)

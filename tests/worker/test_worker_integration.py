@@ -97,8 +97,8 @@ def test_animate_audio_to_npz_and_mp4(stack, enrolled, shared_data) -> None:
 
 
 def test_cached_animate_equals_the_pipeline(stack, enrolled, shared_data) -> None:
+    from psfa import pipeline
     from psfa.audio.decode import load_audio
-    from psfa.inference import pipeline
     from sqlalchemy import select
 
     from service.registry.models import StyleVersion

@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from psfa.export.animation import Animation, AnimationError
+from psfa.topology import get_topology
+from psfa.tracking.recording import Recording, RecordingError
 
 
 def load_animation(path: Path | str) -> Animation:
@@ -12,9 +14,6 @@ def load_animation(path: Path | str) -> Animation:
     folder (``psfa track -o DIR``; its template triangles come from the recording's topology)."""
     path = Path(path)
     if path.is_dir():
-        from psfa.topology import get_topology
-        from psfa.tracking.recording import Recording, RecordingError
-
         try:
             rec = Recording.load(path)
         except (RecordingError, OSError, KeyError, ValueError) as exc:

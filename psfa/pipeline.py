@@ -12,14 +12,29 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from psfa.data.corpus import Corpus, atomic_write_json
+from psfa.audio.features import get_featurizer
+from psfa.audio.windows import audio_windows
+from psfa.data.corpus import Corpus
+from psfa.data.features import corpus_features
+from psfa.data.synth import make_corpus
 from psfa.errors import InputMediaError, UserError
+from psfa.export.animation import Animation
+from psfa.files import atomic_write_json
+from psfa.inference.generate import audio_to_windows, generate
+from psfa.inference.offset import correct_offset
+from psfa.inference.style import extract_style
+from psfa.settings import get_settings
+from psfa.tracking import track
+from psfa.tracking.recording import Recording
+from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta
+from psfa.training.loop import train
+from psfa.training.presets import get_preset
 
 log = logging.getLogger(__name__)
 
@@ -36,10 +51,8 @@ class EnrollResult:
 
 def default_base_model() -> Path:
     """The base checkpoint: ``PSFA_BASE_MODEL_DIR`` when set, else the one shipped in ``psfa/assets/base``."""
-    from psfa.settings import get_settings
-
     configured = get_settings().base_model_dir
-    return Path(configured) if configured else Path(__file__).resolve().parents[1] / "assets" / "base"
+    return Path(configured) if configured else Path(__file__).resolve().parent / "assets" / "base"
 
 
 def _stage(progress: Progress | None, stage: str, lo: float, hi: float) -> Progress:
@@ -55,8 +68,6 @@ def _stage(progress: Progress | None, stage: str, lo: float, hi: float) -> Progr
 
 
 def _load_recording(source, work_dir: Path, transcript: str | None, progress: Progress | None):
-    from psfa.tracking.recording import Recording
-
     if isinstance(source, Recording):
         return source
     path = Path(source)
@@ -64,8 +75,6 @@ def _load_recording(source, work_dir: Path, transcript: str | None, progress: Pr
         return Recording.load(path)
     if not path.is_file():
         raise InputMediaError(f"{path} is neither a video file nor a recording folder", code="not-a-video")
-    from psfa.tracking import track
-
     return track(path, out_dir=work_dir / "recording", progress=_stage(progress, "track", 0.0, 0.3))
 
 
@@ -74,10 +83,6 @@ def default_aux_corpus(work_dir: Path) -> Corpus | None:
     root = work_dir / "aux-synth"
     if (root / "index.json").is_file():
         return Corpus(root)
-    try:
-        from psfa.data.synth import make_corpus
-    except ImportError:  # pragma: no cover - synth is part of psfa
-        return None
     shutil.rmtree(root, ignore_errors=True)
     return make_corpus(root, subjects=4, sentences=5, seed=0)
 
@@ -100,9 +105,6 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
             audio when the estimate is trusted (:mod:`psfa.inference.offset`); reported in the metrics.
         overrides: preset fields to change (benchmarks: ``{"max_steps": 500}``); the service passes none.
     """
-    from psfa.training.loop import train
-    from psfa.training.presets import get_preset
-
     t0 = time.perf_counter()
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -115,9 +117,6 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     init = _base_for(config, base_model, rec.topology)
     offset = None
     if init is not None and correct_av_offset:
-        from psfa.inference.offset import correct_offset
-        from psfa.training.checkpoint import load_checkpoint
-
         rec, offset = correct_offset(rec, load_checkpoint(init))
     clips = rec.to_clips(subject_id)
     if not clips:
@@ -163,8 +162,6 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
 
 def _base_for(config, base_model: Path | str | None, topology: str) -> Path | None:
     """The base checkpoint a fine-tuning preset starts from (checked), or None for from-scratch presets."""
-    from psfa.training.checkpoint import TopologyMismatchError, read_meta
-
     if config.init != "base":
         return None
     init = Path(base_model) if base_model is not None else default_base_model()
@@ -197,12 +194,6 @@ def read_style(path: Path | str) -> list[float]:
 
 def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -> tuple[list[float], dict]:
     """Style from the subject's longest clip; audio-driven lip / face error (mm) on its clips."""
-    from psfa.audio.features import corpus_features, get_featurizer
-    from psfa.audio.windows import audio_windows
-    from psfa.inference.generate import generate
-    from psfa.inference.style import extract_style
-    from psfa.training.checkpoint import load_checkpoint
-
     ck = load_checkpoint(checkpoint)
     infos = sorted(corpus.clips_of(subject), key=lambda c: -c.frames)
     model = ck.model
@@ -233,9 +224,6 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
     Loads the checkpoint and calls :func:`animate_loaded`; a long-lived process (the worker) keeps the
     loaded checkpoint and featurizer and calls :func:`animate_loaded` itself.
     """
-    from psfa.audio.features import get_featurizer
-    from psfa.training.checkpoint import load_checkpoint
-
     ck = load_checkpoint(checkpoint_dir)
     return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
                           precision)
@@ -249,9 +237,6 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
     ``precision`` (``auto`` / ``fp32`` / ``bf16``): the audio encoder's arithmetic
     (:mod:`psfa.inference.precision`).
     """
-    from psfa.export.animation import Animation
-    from psfa.inference.generate import audio_to_windows, generate
-
     report = progress or (lambda stage, fraction: None)
     report("animate", 0.0)
     audio = np.asarray(audio, np.float32).reshape(-1)
