@@ -7,6 +7,7 @@ is missing, empty, corrupt, or has no audio stream.
 from __future__ import annotations
 
 import logging
+from math import gcd
 from pathlib import Path
 
 import numpy as np
@@ -81,8 +82,6 @@ def load_audio(path: Path | str, sample_rate: int = SAMPLE_RATE, normalize: bool
 
 def resample_audio(audio: np.ndarray, src_rate: int, dst_rate: int = SAMPLE_RATE) -> np.ndarray:
     """Band-limited polyphase resampling of ``(S,)`` audio; returns float32."""
-    from math import gcd
-
     from scipy.signal import resample_poly
 
     if src_rate == dst_rate:

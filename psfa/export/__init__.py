@@ -12,6 +12,8 @@ import logging
 from pathlib import Path
 
 from psfa.export.animation import Animation, AnimationError
+from psfa.export.gltf import write_glb
+from psfa.export.sequence import write_sequence_zip
 
 log = logging.getLogger(__name__)
 
@@ -38,16 +40,14 @@ def write(animation: Animation, format: str, out_path: Path | str, **options: ob
             raise AnimationError(f"npz export takes no options, got {sorted(options)}")
         paths = [animation.save_npz(out)]
     elif fmt in ("obj", "ply"):
-        from psfa.export.sequence import write_sequence_zip
-
         paths = [write_sequence_zip(animation, out, fmt, **options)]  # type: ignore[arg-type]
     elif fmt == "arkit":
+        # deferred: the ARKit solver loads scipy.optimize / sparse.linalg (~0.5 s); every import of
+        # psfa.export.animation runs this package, so only an ARKit export pays for it
         from psfa.export.arkit import write_arkit
 
         paths = write_arkit(animation, out, **options)  # type: ignore[arg-type]
     else:
-        from psfa.export.gltf import write_glb
-
         paths = write_glb(animation, out, **options)  # type: ignore[arg-type]
     log.info("wrote %s (%s)", paths[0], fmt)
     return paths

@@ -10,14 +10,12 @@ from __future__ import annotations
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from psfa.errors import UserError
-
-if TYPE_CHECKING:
-    from psfa.topology import Topology
+from psfa.topology import Topology, TopologyError, get_topology
+from psfa.topology.mediapipe import NAME as MEDIAPIPE, NUM_VERTICES as MEDIAPIPE_VERTICES
 
 #: Version of the NPZ layout written by :meth:`Animation.save_npz`.
 NPZ_FORMAT_VERSION = 1
@@ -31,9 +29,7 @@ class AnimationError(UserError, ValueError):
 
 def _builtin_vertex_count(topology: str) -> int | None:
     """Vertex count of a built-in topology known without building it, else ``None``."""
-    from psfa.topology.mediapipe import NAME, NUM_VERTICES
-
-    return NUM_VERTICES if topology == NAME else None
+    return MEDIAPIPE_VERTICES if topology == MEDIAPIPE else None
 
 
 def _check_finite(array: np.ndarray, what: str) -> None:
@@ -117,8 +113,6 @@ class Animation:
             topology: a :class:`~psfa.topology.Topology` or a name for :func:`psfa.topology.get_topology`.
             identity: ``(N, 3)`` mm; defaults to the topology's template.
         """
-        from psfa.topology import TopologyError, get_topology
-
         topo = get_topology(topology) if isinstance(topology, str) else topology
         d = np.asarray(displacements)
         if d.ndim != 3 or d.shape[2] != 3:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from psfa.audio.windows import audio_windows
 from psfa.inference.precision import BATCH_FRAMES, autocast, resolve_precision
 from psfa.models.joint import JointModel
 
@@ -115,8 +116,6 @@ def decode_style_only(model: JointModel, style, num_frames: int) -> np.ndarray:
 def audio_to_windows(audio: np.ndarray, featurizer, transcript: str | None = None,
                      fps: float = 25.0) -> tuple[np.ndarray, int]:
     """Audio ``(S,)`` 16 kHz -> ``(windows (T, 16, D), T)`` with ``T = floor(S / 16000 * fps)``."""
-    from psfa.audio.windows import audio_windows
-
     audio = np.asarray(audio, np.float32).reshape(-1)
     num_frames = max(1, int(np.floor(audio.size / 16000.0 * fps + 1e-6)))
     feats = featurizer(audio, transcript)

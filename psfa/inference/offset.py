@@ -16,9 +16,12 @@ stays as it is and the report says why.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
+
+from psfa.audio.features import get_featurizer
+from psfa.inference.generate import audio_to_windows, generate
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +92,6 @@ def _mean_style(model, styles: dict) -> np.ndarray | None:
 
 def _gaps(model, feat, style, audio, motion, identity, topo) -> tuple[np.ndarray, np.ndarray]:
     """Tracked and audio-predicted inner-lip gaps ``(T,)`` of one clip."""
-    from psfa.inference.generate import audio_to_windows, generate
-
     windows, t = audio_to_windows(audio, feat)
     t = min(t, len(motion))
     pred = generate(model, windows[:t], style, feat.silence, precision="fp32")
@@ -101,8 +102,6 @@ def _gaps(model, feat, style, audio, motion, identity, topo) -> tuple[np.ndarray
 def estimate_offset(recording, checkpoint, config: OffsetConfig = OffsetConfig()) -> OffsetEstimate:
     """Estimate a recording's audio delay with ``checkpoint`` (the base model, say) in its mean style,
     less the model's own lag (``meta["av_lag_ms"]``, measured when the base was trained)."""
-    from psfa.audio.features import get_featurizer
-
     style = _mean_style(checkpoint.model, checkpoint.meta.get("styles", {}))
     tracked, predicted = _gaps(checkpoint.model, get_featurizer(checkpoint.featurizer), style, recording.audio,
                                recording.displacements, recording.identity, checkpoint.topology)
@@ -137,8 +136,6 @@ def model_lag_ms(model, featurizer, styles: dict, corpora, topology, max_clips: 
 
 def shift_audio(recording, delay_ms: float):
     """The recording with its audio advanced by ``delay_ms`` (delayed when negative), length kept."""
-    from dataclasses import replace
-
     n = int(round(delay_ms * recording.sample_rate / 1000.0))
     audio = np.asarray(recording.audio, np.float32)
     if n > 0:

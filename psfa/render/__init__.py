@@ -7,25 +7,22 @@ OpenGL is imported only when a video is rendered, after ``PYOPENGL_PLATFORM=egl`
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
+import numpy as np
+
+from psfa.export.animation import Animation
 from psfa.render.gl import EGL_PACKAGES, RenderUnavailable
-
-if TYPE_CHECKING:
-    import numpy as np
-
-    from psfa.export.animation import Animation
-    from psfa.render.video import VideoConfig
+from psfa.render.video import VideoConfig
+from psfa.render.video import render_mp4 as _render_mp4
 
 
 def render_mp4(animation: "Animation", out_path: Path | str, mode: str = "shaded", size: int = 512,
                progress: Callable[[str, float], None] | None = None,
                ground_truth: "Animation | np.ndarray | None" = None, config: "VideoConfig | None" = None) -> Path:
     """Render to an H.264 + AAC MP4; see :func:`psfa.render.video.render_mp4`."""
-    from psfa.render.video import render_mp4 as impl
-
-    return impl(animation, out_path, mode=mode, size=size, progress=progress, ground_truth=ground_truth,
-                config=config)
+    return _render_mp4(animation, out_path, mode=mode, size=size, progress=progress, ground_truth=ground_truth,
+                       config=config)
 
 
 __all__ = ["EGL_PACKAGES", "RenderUnavailable", "render_mp4"]

@@ -19,6 +19,7 @@ import numpy as np
 from psfa.errors import UserError
 from psfa.export.animation import Animation
 from psfa.render.encoder import EncoderConfig, Mp4Writer
+from psfa.render.gl import RenderUnavailable
 from psfa.render.overlay import Blender, colorbar_strip, colormap_lut, map_errors, nice_ceiling, text_overlay
 from psfa.render.scene import FaceRenderer, RenderConfig
 from psfa.render.software import SoftwareFaceRenderer
@@ -71,8 +72,6 @@ def _ground_truth_vertices(animation: Animation, ground_truth: Animation | np.nd
 def open_renderer(identity: np.ndarray, triangles: np.ndarray, config: RenderConfig, backend: str = "auto"):
     """A :class:`FaceRenderer` (EGL) or, for ``software`` or when EGL is unavailable in ``auto``, a
     :class:`~psfa.render.software.SoftwareFaceRenderer`."""
-    from psfa.render.gl import RenderUnavailable
-
     if backend not in ("auto", "egl", "software"):
         raise UserError(f"unknown render backend {backend!r}; choose auto, egl or software")
     if backend == "software":

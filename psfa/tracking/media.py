@@ -16,6 +16,7 @@ from typing import Iterator
 
 import numpy as np
 
+from psfa.audio.decode import load_audio
 from psfa.errors import InputMediaError
 
 log = logging.getLogger(__name__)
@@ -92,8 +93,6 @@ def decode_audio(path: Path, sample_rate: int = 16000, video_start_s: float = 0.
     ``video_start_s``: the streams' start times); ``offset_s`` delays the audio further (negative:
     earlier). With ``duration_s`` the result is cut or zero-padded to ``round(duration_s * sample_rate)``.
     """
-    from psfa.audio.decode import load_audio
-
     try:
         audio = load_audio(path, sample_rate=sample_rate)
     except InputMediaError as exc:

@@ -22,6 +22,7 @@ from psfa.errors import InputMediaError
 from psfa.topology import get_topology
 from psfa.topology.mediapipe import MEAN_IPD_MM, NUM_VERTICES, landmarks_to_points
 from psfa.tracking import geometry as geo
+from psfa.tracking.asr import transcribe
 from psfa.tracking.config import TrackConfig
 from psfa.tracking.landmarks import FaceMeshTracker
 from psfa.tracking.media import decode_audio, iter_frames, probe
@@ -208,8 +209,6 @@ def track(video_path: Path | str, out_dir: Path | str | None = None, progress: P
 
     transcript, words = "", []
     if cfg.asr:
-        from psfa.tracking.asr import transcribe
-
         progress("transcribe", 0.8)
         t3 = time.perf_counter()
         result = transcribe(audio, cfg.sample_rate)

@@ -19,7 +19,7 @@ from psfa.export.arkit.formats import ArkitTrack, write_arkit_glb, write_json, w
 from psfa.export.arkit.names import ARKIT_NAMES, LIVE_LINK_FACE_COLUMNS, NUM_SHAPES
 from psfa.export.arkit.rig import RIG_VERSION, ArkitBasis, RigConfig, build_basis
 from psfa.export.arkit.solver import ArkitSolver, SolveResult, SolverConfig
-from psfa.topology import TopologyError
+from psfa.topology import TopologyError, get_topology
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +53,6 @@ def solve_animation(animation: Animation, config: ArkitConfig | None = None) -> 
     Raises:
         AnimationError: the animation's topology cannot carry the rig (no landmarks, not symmetric).
     """
-    from psfa.topology import get_topology
-
     cfg = config or ArkitConfig()
     try:
         topo = get_topology(animation.topology)

@@ -28,6 +28,9 @@ from psfa.export.arkit.names import (ARKIT_NAMES, INDEX, LIVE_LINK_FACE_COLUMNS,
                                      LIVE_LINK_FACE_SHAPES, NUM_SHAPES, live_link_face_name)
 from psfa.export.arkit.rig import ArkitBasis
 from psfa.export.arkit.solver import SolveResult
+from psfa.export.gltf import GlbConfig, build_gltf, glb_bytes
+from psfa.export.morph import MorphBasis
+from psfa.export.wav import write_wav
 
 log = logging.getLogger(__name__)
 
@@ -148,10 +151,6 @@ def read_live_link_csv(path: Path | str) -> np.ndarray:
 def write_arkit_glb(animation: Animation, track: ArkitTrack, path: Path | str, audio: bool = True) -> list[Path]:
     """Write a GLB whose 52 morph targets are the ARKit rig (named by ``mesh.extras.targetNames``)
     driven by the solved weights; ``<stem>.wav`` beside it when ``audio`` and the animation has audio."""
-    from psfa.export.gltf import GlbConfig, build_gltf, glb_bytes
-    from psfa.export.morph import MorphBasis
-    from psfa.export.wav import write_wav
-
     path = Path(path)
     if track.basis.num_vertices != animation.num_vertices:
         raise AnimationError(f"the ARKit basis has {track.basis.num_vertices} vertices, the animation "
