@@ -30,7 +30,16 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.bench.bilabial import align_phones, bilabial_segments
+from psfa.bench.machine import cpu_model
+from psfa.bench.real import track_cached
+from psfa.export.animation import Animation
+from psfa.export.arkit import ArkitSolver, SolverConfig, build_basis, solve_animation
 from psfa.export.arkit.names import ARKIT_NAMES, INDEX
+from psfa.export.arkit.reference import correspondence, load_reference_face
+from psfa.export.synthetic import jaw_open, syllable_openings
+from psfa.stats import pearson
+from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)
 
@@ -105,16 +114,11 @@ def solver_speed(solver, displacements: np.ndarray, repeats: int) -> dict:
 
 
 def _reference(shared_data: Path):
-    from psfa.export.arkit.reference import load_reference_face
-
     return load_reference_face(shared_data / "meshes" / "arkit52")
 
 
 def round_trip(face, topology, cfg: ArkitBenchConfig) -> dict:
     """Sparse (and dense) random weights -> reference face -> our topology -> our solver -> weights."""
-    from psfa.export.arkit import ArkitSolver, SolverConfig, build_basis
-    from psfa.export.arkit.reference import correspondence
-
     t0 = time.perf_counter()
     cor = correspondence(face, topology)
     ref_shapes = cor.map_displacements(face.dense_shapes())  # (52, N, 3)
@@ -170,10 +174,6 @@ def bilabial_rise(weights: np.ndarray, spans: list[tuple[int, int]], margin: int
 
 def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
     """Figures of one tracked recording (see the module docstring)."""
-    from psfa.stats import pearson
-    from psfa.export.animation import Animation
-    from psfa.export.arkit import ArkitSolver, build_basis, solve_animation
-
     anim = Animation(rec.displacements, rec.identity, topology.triangles, fps=rec.fps, topology=topology.name)
     track = solve_animation(anim)
     w = track.weights
@@ -188,8 +188,6 @@ def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
            "solve_ms": round(track.fit.seconds * 1e3, 1), "iterations": track.fit.iterations,
            "mean_weights_top": {ARKIT_NAMES[k]: round(float(w[:, k].mean()), 3) for k in np.argsort(-w.mean(0))[:8]}}
     if face is not None:  # the clip's weights -> reference face -> our topology -> weights again
-        from psfa.export.arkit.reference import correspondence
-
         cor = correspondence(face, topology, rec.identity)
         ref = cor.map_displacements(face.dense_shapes())
         again = ArkitSolver(build_basis(topology, rec.identity), topology.regions["face"],
@@ -199,8 +197,6 @@ def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
             sorted(e["per_shape"].items(), key=lambda kv: -kv[1])[:5]),
             "jawopen_mae": e["per_shape"]["jawOpen"]}
     if bilabial and rec.transcript:
-        from psfa.bench.bilabial import align_phones, bilabial_segments
-
         phones = align_phones(rec.audio, rec.transcript, rec.sample_rate)
         spans = [p.frames(rec.fps, anim.num_frames) for p in bilabial_segments(phones)]
         out["bilabial"] = bilabial_rise(w, spans)
@@ -216,11 +212,6 @@ def run(out_dir: Path | str, quick: bool = False, config: ArkitBenchConfig | Non
         shared_data: Path | None = None, cache: Path | None = None) -> dict:
     """All figures; writes ``arkit.json`` and ``arkit.md`` under ``out_dir``. Parts that need the shared
     data are skipped (with a note) when it is absent."""
-    from psfa.bench.machine import cpu_model
-    from psfa.export.arkit import ArkitSolver, build_basis
-    from psfa.export.synthetic import jaw_open, syllable_openings
-    from psfa.topology import get_topology
-
     cfg = config or (ArkitBenchConfig.quick() if quick else ArkitBenchConfig())
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -242,8 +233,6 @@ def run(out_dir: Path | str, quick: bool = False, config: ArkitBenchConfig | Non
         face = _reference(shared)
     # speed: a 60 s clip of reference-face speech-like weights if the face is here, else synthetic jaw motion
     if face is not None:
-        from psfa.export.arkit.reference import correspondence
-
         ref = correspondence(face, topology).map_displacements(face.dense_shapes())
         w = _speech_like(cfg.frames)
         speed_clip = np.einsum("tk,knc->tnc", w, ref).astype(np.float32)
@@ -260,8 +249,6 @@ def run(out_dir: Path | str, quick: bool = False, config: ArkitBenchConfig | Non
         video = shared / "videos" / f"{stem}.mp4"
         if not video.is_file():
             continue
-        from psfa.bench.real import track_cached
-
         rec = track_cached(video, Path(cache) if cache else out_dir / "recordings")
         clips[stem] = clip_figures(rec, topology, face, cfg.bilabial)
         clips[stem]["tuning_clip"] = stem in TUNING_CLIPS

@@ -24,6 +24,19 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.audio.decode import load_audio, resample_audio
+from psfa.audio.espeak import Voice, synth_many
+from psfa.audio.features import LogMel
+from psfa.audio.phones import Phones
+from psfa.bench.machine import describe
+from psfa.data.corpus import Corpus
+from psfa.data.dtw import video_time_map, warp
+from psfa.data.features import corpus_features
+from psfa.data.sampler import PairSampler
+from psfa.data.sentences import SENTENCES
+from psfa.data.synth import SynthConfig, corpus_subjects, restyle, synthesize_corpus
+from psfa.topology import get_topology
+
 log = logging.getLogger(__name__)
 
 
@@ -41,8 +54,6 @@ def _machine() -> dict:
     import platform
 
     try:
-        from psfa.bench.machine import describe
-
         return describe()
     except Exception:  # noqa: BLE001 - the description is informative only
         return {"cores": os.cpu_count(), "python": platform.python_version(),
@@ -50,9 +61,6 @@ def _machine() -> dict:
 
 
 def bench_synthesis(work: Path, quick: bool) -> dict:
-    from psfa.data.synth import SynthConfig, synthesize_corpus
-    from psfa.topology import get_topology
-
     get_topology()  # built once per process; not part of the corpus time
     cfg = SynthConfig(subjects=3, sentences=6) if quick else SynthConfig()
     repeats = 1 if quick else 3
@@ -68,19 +76,12 @@ def bench_synthesis(work: Path, quick: bool) -> dict:
 
 
 def _minute_of_speech(quick: bool):
-    from psfa.audio.decode import resample_audio
-    from psfa.audio.espeak import Voice, synth_many
-    from psfa.data.sentences import SENTENCES
-
     texts = list(SENTENCES[: 6 if quick else 24])
     utts = synth_many([(t, Voice("en-us+m3", rate=165)) for t in texts])
     return texts, utts, [resample_audio(u.audio, u.sample_rate) for u in utts]
 
 
 def bench_features(quick: bool, speech) -> dict:
-    from psfa.audio.features import LogMel
-    from psfa.audio.phones import Phones
-
     texts, utts, audios = speech
     rng = np.random.default_rng(0)
     minute = (0.05 * rng.normal(size=60 * 16000)).astype(np.float32)
@@ -118,14 +119,6 @@ def bench_features(quick: bool, speech) -> dict:
 
 
 def bench_pairing(corpus_root: Path, quick: bool) -> dict:
-    from psfa.audio.features import LogMel
-    from psfa.data.features import corpus_features
-    from psfa.data.corpus import Corpus
-    from psfa.data.dtw import video_time_map
-    from psfa.data.sampler import PairSampler
-    from psfa.data.synth import corpus_subjects, restyle
-    from psfa.topology import get_topology
-
     corpus = Corpus(corpus_root)
     lm = LogMel()
     t0 = time.perf_counter()
@@ -148,8 +141,6 @@ def bench_pairing(corpus_root: Path, quick: bool) -> dict:
     for k in ks:
         d = sampler.peers[k][int(rng.integers(len(sampler.peers[k])))]
         a_to_b, _ = sampler.alignments.maps(sampler.refs[k], sampler.refs[d])
-        from psfa.data.dtw import warp
-
         clip = corpus.load(sampler.refs[k].id)
         truth = restyle(clip, subjects[sampler.refs[d].subject].style)
         target = warp(sampler.motion(d), a_to_b)
@@ -195,11 +186,6 @@ def bench_domain_gap(corpus_root: Path, quick: bool) -> dict:
     silence level); also the same figure between two halves of the real clips as a reference, and
     the share of frames where the phones featurizer's output is speech (non-SIL) on real clips.
     """
-    from psfa.audio.decode import load_audio
-    from psfa.audio.features import LogMel
-    from psfa.data.features import corpus_features
-    from psfa.data.corpus import Corpus
-
     root = _shared_data()
     if root is None:
         return {"status": "skipped", "reason": "../shared/data not found (set PSFA_SHARED_DATA)"}

@@ -28,8 +28,22 @@ from typing import Callable
 
 import numpy as np
 
+from psfa.audio.augment import add_noise
+from psfa.audio.features import get_featurizer
 from psfa.bench import metrics as M
-from psfa.bench.real import Source, load_source
+from psfa.bench import plots
+from psfa.bench.bilabial import align_phones, bilabial_segments
+from psfa.bench.machine import markdown_header
+from psfa.bench.real import Source, concat_recordings, load_source
+from psfa.bench.report import table
+from psfa.errors import UserError
+from psfa.export.animation import Animation
+from psfa.inference.generate import audio_to_windows, generate
+from psfa.inference.offset import correct_offset
+from psfa.pipeline import default_base_model, enroll
+from psfa.render import render_mp4
+from psfa.settings import get_settings
+from psfa.training.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -86,8 +100,6 @@ def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = P
     if names:
         unknown = sorted(set(names) - {p["name"] for p in spec["persons"]})
         if unknown:
-            from psfa.errors import UserError
-
             raise UserError(f"no such protocol person: {', '.join(unknown)}")
     return persons, notes
 
@@ -107,9 +119,6 @@ def _validation(person: ProtocolPerson, cache: Path, topology, reference) -> lis
     """Validation clips with bilabial spans; each clip's own A/V offset is estimated with ``reference``
     (one model for every base, so all bases hear the same audio) and corrected when trusted, as the
     enroll job does for its training clip; the spans are aligned on the corrected audio (video time)."""
-    from psfa.bench.bilabial import align_phones, bilabial_segments
-    from psfa.inference.offset import correct_offset
-
     out = []
     for src in person.val:
         rec = load_source(src, cache)
@@ -122,8 +131,6 @@ def _validation(person: ProtocolPerson, cache: Path, topology, reference) -> lis
 
 
 def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
-    from psfa.inference.generate import audio_to_windows, generate
-
     windows, t = audio_to_windows(audio, feat)
     t = min(t, frames)
     pred = generate(ck.model, windows[:t], style, feat.silence, precision="fp32")
@@ -133,11 +140,6 @@ def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
 
 
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
-    from psfa.bench.real import concat_recordings
-    from psfa.pipeline import enroll
-    from psfa.settings import get_settings
-    from psfa.training.checkpoint import load_checkpoint
-
     done = work / "model" / "style.json"
     if cfg.reuse_enrolled and done.is_file():  # rescoring: the enrolled model of an earlier run
         import json
@@ -162,8 +164,6 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
                raw: bool = False) -> tuple[dict, list]:
     """Pooled scores of one model + style over the validation clips (and the predictions); ``raw``:
     the clips' audio as recorded, without their offset correction."""
-    from psfa.audio.augment import add_noise
-
     per, preds = [], []
     for v in vals:
         audio = v.rec.audio if raw else v.audio
@@ -182,9 +182,6 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
 
 
 def _offset_reference(cfg: EnrollProtocolConfig):
-    from psfa.pipeline import default_base_model
-    from psfa.training.checkpoint import load_checkpoint
-
     if cfg.offset_reference is None:
         return None
     path = default_base_model() if cfg.offset_reference == "shipped" else Path(cfg.offset_reference)
@@ -194,9 +191,6 @@ def _offset_reference(cfg: EnrollProtocolConfig):
 def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], work_dir: Path, out_dir: Path,
                         cfg: EnrollProtocolConfig = EnrollProtocolConfig(), progress: Progress | None = None) -> dict:
     """Enroll every person on every base, score (see the module docstring); returns the results dict."""
-    from psfa.audio.features import get_featurizer
-    from psfa.topology import get_topology
-
     report = progress or (lambda stage, fraction: None)
     cache = Path(work_dir) / "recordings"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -266,8 +260,6 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
 
 def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarray], topology, out_dir: Path,
            cfg: EnrollProtocolConfig) -> dict:
-    from psfa.bench import plots
-
     files = {}
     n = min(len(val.gt_gap), int(15 * 25))
     gaps = {b: M.lip_gap(p, val.rec.identity, topology)[:n].tolist() for b, p in curves.items()}
@@ -276,9 +268,6 @@ def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarra
                                             f"{person.name}: inner-lip gap, validation ({person.kind})").name
     last = list(curves)[-1]
     try:
-        from psfa.export.animation import Animation
-        from psfa.render import render_mp4
-
         k = min(len(curves[last]), int(cfg.render_seconds * 25))
         rec = val.rec
         anim = Animation(displacements=curves[last][:k].astype(np.float32), identity=rec.identity,
@@ -294,9 +283,6 @@ def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarra
 
 def enroll_markdown(results: dict) -> str:
     """The report: one table per base, the targets of the quality issue beside each column."""
-    from psfa.bench.machine import markdown_header
-    from psfa.bench.report import table
-
     lines = ["# Quality through the enroll job (cross-session, leave-person-out)", "",
              markdown_header(results["machine"]), "",
              f"Run: {results['seconds']:.0f} s; bases: " + ", ".join(f"`{k}` = {v}" for k, v in results["bases"].items()),
@@ -350,8 +336,6 @@ def enroll_markdown(results: dict) -> str:
 def merge_results(parts: list[dict]) -> dict:
     """One results dict from runs of the same persons on different bases (e.g. one process per base,
     side by side on one machine). Persons must match; bases must not repeat."""
-    from psfa.errors import UserError
-
     out = {k: v for k, v in parts[0].items() if k not in ("bases", "by_base", "persons")}
     out.update({"bases": {}, "by_base": {}, "persons": [dict(p, bases={}, files=dict(p.get("files", {})))
                                                       for p in parts[0]["persons"]]})

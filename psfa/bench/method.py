@@ -21,6 +21,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from psfa.audio.features import get_featurizer
+from psfa.audio.transcript import normalise_transcript
+from psfa.audio.windows import audio_windows
+from psfa.data.articulation import rig_for
+from psfa.data.corpus import Corpus
+from psfa.data.features import corpus_features
+from psfa.data.sentences import SENTENCES
+from psfa.data.synth import corpus_subjects, make_corpus, random_subject, render_sentence, restyle
+from psfa.inference.generate import generate
+from psfa.inference.style import extract_style
+from psfa.models import build_model
+from psfa.pipeline import default_base_model, enroll
+from psfa.topology import get_topology
+from psfa.tracking.recording import Recording
+from psfa.training.checkpoint import load_checkpoint
+from psfa.training.loop import initial_model, make_sampler, train
+from psfa.training.presets import apply_ablation, get_preset
+from psfa.training.step import train_step
+
 log = logging.getLogger(__name__)
 
 
@@ -34,9 +53,6 @@ def _machine() -> dict:
 
 
 def parameter_counts(topology) -> dict:
-    from psfa.models import build_model
-    from psfa.training.presets import get_preset
-
     out = {}
     for name in ("paper", "fast", "tiny"):
         m = build_model(get_preset(name).model, topology.template, topology.triangles)
@@ -52,10 +68,6 @@ def parameter_counts(topology) -> dict:
 @torch.no_grad()
 def inference_rtf(topology, seconds: float, repeats: int) -> dict:
     """Network time only (audio windows -> displacements), whole sequence, random weights."""
-    from psfa.inference.generate import generate
-    from psfa.models import build_model
-    from psfa.training.presets import get_preset
-
     frames = int(seconds * 25)
     rng = np.random.default_rng(0)
     out = {}
@@ -96,13 +108,6 @@ def sgemm_rate(n: int = 1024, repeats: int = 5) -> float:
 
 def train_throughput(corpus_dir: Path, steps: int) -> dict:
     """Windows per second of the joint two-pass training step (real sampler batches)."""
-    from psfa.audio.features import get_featurizer
-    from psfa.data.corpus import Corpus
-    from psfa.topology import get_topology
-    from psfa.training.loop import initial_model, make_sampler
-    from psfa.training.presets import get_preset
-    from psfa.training.step import train_step
-
     corpus = Corpus(corpus_dir)
     topo = get_topology(corpus.topology)
     feat = get_featurizer("logmel")
@@ -133,8 +138,6 @@ def train_throughput(corpus_dir: Path, steps: int) -> dict:
 
 
 def _split_corpus(src, train_dir: Path, test_ids: set[str]):
-    from psfa.data.corpus import Corpus
-
     train = Corpus.create(train_dir, src.topology)
     for info in src.infos:
         if info.id not in test_ids:
@@ -146,8 +149,6 @@ def _split_corpus(src, train_dir: Path, test_ids: set[str]):
 
 def held_out_split(corpus, per_subject: int) -> set[str]:
     """Hold out, per subject, ``per_subject`` sentences that at least one other subject also says in training."""
-    from psfa.audio.transcript import normalise_transcript
-
     texts: dict[str, set[str]] = {}
     for info in corpus.infos:
         texts.setdefault(normalise_transcript(info.transcript), set()).add(info.subject)
@@ -166,14 +167,6 @@ def held_out_split(corpus, per_subject: int) -> set[str]:
 
 def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> dict:
     """Mean vertex error (mm) of style swaps on held-out clips against the generator's exact restyling."""
-    from psfa.audio.features import get_featurizer
-    from psfa.data.features import corpus_features
-    from psfa.audio.windows import audio_windows
-    from psfa.data.synth import corpus_subjects, restyle
-    from psfa.inference.generate import generate
-    from psfa.inference.style import extract_style
-    from psfa.training.checkpoint import load_checkpoint
-
     ck = load_checkpoint(checkpoint)
     model = ck.model
     feat = get_featurizer(ck.featurizer)
@@ -231,17 +224,11 @@ def style_swap_benchmark(work: Path, quick: bool, variants=("full", "naive-style
     With several seeds every variant's figures are the mean over seeds; ``<figure>_per_seed`` lists
     the swap errors per seed and ``seeds_full_better`` counts the seeds where ``full`` beat the variant.
     """
-    from psfa.data.synth import make_corpus
-    from psfa.training.loop import train
-    from psfa.training.presets import apply_ablation, get_preset
-
     subjects, sentences = corpus_size or ((4, 8) if quick else (5, 10))
     root = work / f"swap-corpus-{subjects}x{sentences}"
     if not (root / "index.json").is_file():
         shutil.rmtree(root, ignore_errors=True)
         make_corpus(root, subjects=subjects, sentences=sentences, seed=1)
-    from psfa.data.corpus import Corpus
-
     corpus = Corpus(root)
     test_ids = held_out_split(corpus, 2)
     train_dir = work / "swap-train"
@@ -302,11 +289,6 @@ def run_swap(out_dir: Path, work: Path, seeds: tuple[int, ...], steps: int, pres
 
 def synthetic_recording(seconds: float, seed: int = 7):
     """A Recording of a new synthetic subject (not in any corpus) speaking about ``seconds`` of sentences."""
-    from psfa.data.articulation import rig_for
-    from psfa.data.sentences import SENTENCES
-    from psfa.data.synth import random_subject, render_sentence
-    from psfa.tracking.recording import Recording
-
     rng = np.random.default_rng(seed)
     subject = random_subject("U01", rng, 5)
     rig = rig_for("mediapipe468")
@@ -329,8 +311,6 @@ def synthetic_recording(seconds: float, seed: int = 7):
 
 
 def fast_enroll_time(work: Path, seconds: float, base_model: Path) -> dict:
-    from psfa.pipeline import enroll
-
     rec, _ = synthetic_recording(seconds)
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -352,10 +332,6 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
     The ``swap`` part (a quality comparison, minutes of training per variant) is not in the default
     speed run; ``psfa bench swap`` runs it over several seeds.
     """
-    from psfa.data.synth import make_corpus
-    from psfa.pipeline import default_base_model
-    from psfa.topology import get_topology
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     work = Path(work) if work else out_dir / ".method-work"

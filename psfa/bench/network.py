@@ -13,6 +13,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from psfa.audio.features import get_featurizer
+from psfa.inference.generate import StreamingDecoder, audio_codes, audio_to_windows, generate
+from psfa.inference.precision import resolve_precision
+from psfa.models.joint import build_model
+from psfa.topology import get_topology
+from psfa.training.checkpoint import load_checkpoint
+from psfa.training.presets import get_preset
+
 log = logging.getLogger(__name__)
 
 FPS = 25.0
@@ -33,11 +41,6 @@ def _median_seconds(fn, repeats: int) -> float:
 def build_network(preset: str, featurizer: str = "logmel"):
     """A randomly initialised model of ``preset`` on the default topology, and its featurizer."""
     from dataclasses import replace
-
-    from psfa.audio.features import get_featurizer
-    from psfa.models.joint import build_model
-    from psfa.topology import get_topology
-    from psfa.training.presets import get_preset
 
     cfg = get_preset(preset)
     feat = get_featurizer(cfg.featurizer or featurizer)
@@ -72,8 +75,6 @@ def flops_per_frame(model, windows: np.ndarray, style, silence) -> float:
     """
     from torch.utils.flop_counter import FlopCounterMode
 
-    from psfa.inference.generate import generate
-
     was_enabled = torch.backends.mha.get_fastpath_enabled()
     torch.backends.mha.set_fastpath_enabled(False)
     try:
@@ -100,9 +101,6 @@ def measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_
 
 def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak_flops: float,
                      peak_flops_bf16: float | None) -> dict:
-    from psfa.inference.generate import StreamingDecoder, audio_to_windows, generate
-    from psfa.inference.precision import resolve_precision
-
     model, feat = build_network(preset)
     style = (np.zeros(model.config.decomposition.style_dim, np.float32)
              if model.decomposition.has_style else None)
@@ -160,8 +158,6 @@ def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak
 def batch_sweep(model, windows: np.ndarray, seconds: float, repeats: int,
                 sizes: tuple[int, ...] = (32, 64, 128, 256, 512)) -> dict:
     """Audio-encoder real-time factor per frames-per-call and precision (chooses ``BATCH_FRAMES``)."""
-    from psfa.inference.generate import audio_codes
-
     return {p: {str(b): round(seconds / _median_seconds(lambda p=p, b=b: audio_codes(model, windows, p, b), repeats), 1)
                 for b in sizes} for p in ("fp32", "bf16")}
 
@@ -169,10 +165,6 @@ def batch_sweep(model, windows: np.ndarray, seconds: float, repeats: int,
 def precision_error(checkpoint: Path | str, seconds: float = 20.0) -> dict:
     """bf16 against fp32 inference of a trained checkpoint on speech-like audio: displacement differences
     in mm (all vertices and lip vertices), next to the size of the motion itself."""
-    from psfa.audio.features import get_featurizer
-    from psfa.inference.generate import audio_to_windows, generate
-    from psfa.training.checkpoint import load_checkpoint
-
     ck = load_checkpoint(checkpoint)
     feat = get_featurizer(ck.featurizer)
     windows, _ = audio_to_windows(test_audio(seconds, seed=3), feat)

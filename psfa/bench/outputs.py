@@ -17,6 +17,18 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.bench.machine import describe, markdown_header
+from psfa.export import write
+from psfa.export.animation import Animation
+from psfa.export.morph import morph_basis
+from psfa.export.synthetic import jaw_open, syllable_openings, tone
+from psfa.render.encoder import Mp4Writer
+from psfa.render.gl import select_egl
+from psfa.render.scene import FaceRenderer, RenderConfig
+from psfa.render.software import SoftwareFaceRenderer
+from psfa.render.video import VideoConfig, render_mp4
+from psfa.topology import get_topology
+
 log = logging.getLogger(__name__)
 
 SECONDS = 10.0
@@ -26,10 +38,6 @@ FPS = 25.0
 def synthetic_animation(seconds: float = SECONDS, seed: int = 0):  # -> Animation
     """Jaw syllables + temporally smooth 0.3 mm per-vertex motion + a tone, on ``mediapipe468``."""
     from scipy.ndimage import gaussian_filter1d
-
-    from psfa.export.animation import Animation
-    from psfa.export.synthetic import jaw_open, syllable_openings, tone
-    from psfa.topology import get_topology
 
     topo = get_topology()
     frames = int(round(seconds * FPS))
@@ -63,8 +71,6 @@ def _median_time(fn, repeats: int) -> float:  # noqa: ANN001
 
 def _pyrender_rebuild_fps(anim, frames: int) -> float:  # noqa: ANN001
     """Baseline: pyrender's own forward pass with a new ``pyrender.Mesh`` per frame (read colour + depth)."""
-    from psfa.render.gl import select_egl
-
     select_egl()
     import pyrender
     import trimesh
@@ -91,13 +97,6 @@ def _pyrender_rebuild_fps(anim, frames: int) -> float:  # noqa: ANN001
 
 def run(out_dir: Path, quick: bool = False) -> dict:
     """Measure and write ``outputs.json`` (and the sample files) into ``out_dir``. Returns the figures."""
-    from psfa.bench.machine import describe
-    from psfa.export import write
-    from psfa.export.morph import morph_basis
-    from psfa.render.encoder import Mp4Writer
-    from psfa.render.scene import FaceRenderer, RenderConfig
-    from psfa.render.video import VideoConfig, render_mp4
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     repeats = 1 if quick else 3
@@ -122,8 +121,6 @@ def run(out_dir: Path, quick: bool = False) -> dict:
         dt = _median_time(lambda: [r.shaded(v) for v in verts], repeats)  # frames are dropped at once
         speed["render_only_shaded_fps"] = round(t_frames / dt, 1)
         last = [r.shaded(v) for v in verts]  # kept for the encode-only measurement
-    from psfa.render.software import SoftwareFaceRenderer
-
     sw = SoftwareFaceRenderer(anim.identity, anim.triangles, RenderConfig(size=512))
     n_sw = min(t_frames, 25)
     speed["software_fallback_render_only_fps"] = round(n_sw / _median_time(lambda: [sw.shaded(v) for v in verts[:n_sw]], 1), 1)
@@ -171,8 +168,6 @@ def run(out_dir: Path, quick: bool = False) -> dict:
 
 def markdown(result: dict) -> str:
     """The figures as Markdown tables."""
-    from psfa.bench.machine import markdown_header
-
     r, s, e = result["render"], result["sizes_bytes"], result["export_seconds"]
     lines = [markdown_header(result["machine"]), "",
              f"Sequence: synthetic, {result['seconds']:.0f} s = {result['frames']} frames at 25 fps, "

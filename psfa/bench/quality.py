@@ -9,8 +9,12 @@ from typing import Callable
 
 from psfa.bench import plots
 from psfa.bench.config import RealQualityConfig, SyntheticQualityConfig
+from psfa.bench.machine import describe
 from psfa.bench.quality_report import quality_markdown
+from psfa.bench.real import load_source, person_corpus, run_person, service_aux_corpora
 from psfa.bench.report import write_markdown, write_results
+from psfa.bench.synthetic import run_synthetic
+from psfa.data.corpus import Corpus
 
 log = logging.getLogger(__name__)
 
@@ -27,10 +31,6 @@ def run_quality(out_dir: Path, work_dir: Path, synthetic: SyntheticQualityConfig
             synthetic corpus plus ``PSFA_AUX_CORPORA``). With several persons, the other persons'
             training clips are added too (never the person under test).
     """
-    from psfa.bench.machine import describe
-    from psfa.bench.real import load_source, person_corpus, run_person, service_aux_corpora
-    from psfa.data.corpus import Corpus
-
     out_dir, work_dir = Path(out_dir), Path(work_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -38,8 +38,6 @@ def run_quality(out_dir: Path, work_dir: Path, synthetic: SyntheticQualityConfig
                      "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     files: dict[str, str] = {}
     if synthetic is not None:
-        from psfa.bench.synthetic import run_synthetic
-
         syn = run_synthetic(synthetic, work_dir / "synthetic", progress)
         results["synthetic"] = syn
         files.update(_synthetic_plots(syn, out_dir))

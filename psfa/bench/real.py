@@ -20,11 +20,24 @@ from typing import Callable
 import numpy as np
 
 from psfa.bench import metrics as M
+from psfa.bench import plots
 from psfa.bench.bilabial import align_phones, bilabial_segments
 from psfa.bench.config import RealQualityConfig
 from psfa.bench.variants import TrainedVariant, audio_driven, style_code_of, train_variant
 from psfa.data.corpus import Corpus
+from psfa.data.synth import make_corpus
 from psfa.errors import UserError
+from psfa.export.animation import Animation
+from psfa.inference.generate import audio_to_windows
+from psfa.pipeline import default_aux_corpus, enroll
+from psfa.render import render_mp4
+from psfa.settings import get_settings
+from psfa.topology import get_topology
+from psfa.tracking import track
+from psfa.tracking.asr import transcribe
+from psfa.tracking.config import TrackConfig
+from psfa.tracking.recording import Recording
+from psfa.training.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -72,10 +85,6 @@ class Person:
 
 def track_cached(path: Path, cache: Path):
     """Track ``path`` once; later calls load the saved recording. A recording folder loads as is."""
-    from psfa.tracking import track
-    from psfa.tracking.config import TrackConfig
-    from psfa.tracking.recording import Recording
-
     path = Path(path)
     if path.is_dir() and (path / "recording.npz").is_file():
         rec = Recording.load(path)
@@ -98,8 +107,6 @@ def track_cached(path: Path, cache: Path):
 
 def ensure_transcript(rec) -> None:
     """Recognise the speech (pocketsphinx) when the recording has no transcript with word times."""
-    from psfa.tracking.asr import transcribe
-
     if rec.words:
         return
     t = transcribe(rec.audio, rec.sample_rate)
@@ -110,8 +117,6 @@ def ensure_transcript(rec) -> None:
 
 def slice_recording(rec, start_s: float, end_s: float | None):
     """The part ``[start_s, end_s)`` of a recording (motion, audio, words shifted to start at 0)."""
-    from psfa.tracking.recording import Recording
-
     a = max(0, int(round(start_s * rec.fps)))
     b = rec.num_frames if end_s is None else min(rec.num_frames, int(round(end_s * rec.fps)))
     if b - a < 2:
@@ -134,8 +139,6 @@ def load_source(source: Source, cache: Path):
 
 def concat_recordings(recs: list):
     """One recording of several (audio, motion, words back to back; the first one's identity)."""
-    from psfa.tracking.recording import Recording
-
     if len(recs) == 1:
         return recs[0]
     words, t0 = [], 0.0
@@ -154,9 +157,6 @@ def concat_recordings(recs: list):
 
 def enroll_variant(person: Person, train_recs: list, aux: list[Corpus], work: Path) -> TrainedVariant:
     """The ``service`` variant: exactly what the enroll job does (``fast``: fine-tune the shipped base model)."""
-    from psfa.pipeline import enroll
-    from psfa.training.checkpoint import load_checkpoint
-
     t0 = time.perf_counter()
     res = enroll(concat_recordings(train_recs), work, preset="fast", aux_corpora=aux, subject_id=person.subject_id)
     ck = load_checkpoint(res.checkpoint_dir)
@@ -183,14 +183,10 @@ def person_corpus(person: Person, recordings: list, root: Path) -> Corpus:
 
 def synthetic_aux(cfg: RealQualityConfig, work_dir: Path) -> Corpus:
     """The synthetic auxiliary corpus: the service's own default at the default size."""
-    from psfa.pipeline import default_aux_corpus
-
     if cfg.size == "default":
         made = default_aux_corpus(work_dir)
         if made is not None:
             return made
-    from psfa.data.synth import make_corpus
-
     root = work_dir / f"aux-synth-{cfg.synthetic_subjects}x{cfg.synthetic_sentences}"
     if (root / "index.json").is_file():
         return Corpus(root)
@@ -199,8 +195,6 @@ def synthetic_aux(cfg: RealQualityConfig, work_dir: Path) -> Corpus:
 
 def service_aux_corpora(cfg: RealQualityConfig, work_dir: Path) -> list[Corpus]:
     """What the service trains with: the synthetic corpus plus the operator's ``PSFA_AUX_CORPORA``."""
-    from psfa.settings import get_settings
-
     out = [synthetic_aux(cfg, work_dir)]
     for folder in get_settings().aux_corpora:
         try:
@@ -212,8 +206,6 @@ def service_aux_corpora(cfg: RealQualityConfig, work_dir: Path) -> list[Corpus]:
 
 def evaluate_person(variant: TrainedVariant, subject: str, val_recs: list, topology) -> dict:
     """Audio-driven predictions on the validation recordings; AVD on tracked frames."""
-    from psfa.inference.generate import audio_to_windows
-
     feat = variant.featurizer()
     errs, preds = [], []
     for rec in val_recs:
@@ -233,9 +225,6 @@ def evaluate_person(variant: TrainedVariant, subject: str, val_recs: list, topol
 def run_person(person: Person, cfg: RealQualityConfig, work_dir: Path, out_dir: Path,
                aux: list[Corpus], progress: Progress | None = None) -> dict:
     """Track, train every variant, evaluate AVD and bilabial closure, plot, render. One person's results."""
-    from psfa.bench import plots
-    from psfa.topology import get_topology
-
     report = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     work = Path(work_dir) / "persons" / person.subject_id
@@ -306,8 +295,6 @@ def run_person(person: Person, cfg: RealQualityConfig, work_dir: Path, out_dir: 
 
 
 def _style_plot(trained: dict[str, TrainedVariant], person: Person, corpus: Corpus, val_recs: list, path: Path):
-    from psfa.bench import plots
-
     name = next((n for n in ("full", "service") if n in trained and trained[n].has_encoder), None)
     if name is None:
         return None
@@ -327,9 +314,6 @@ def _side_by_side(variants: dict, val_recs: list, topology, cfg: RealQualityConf
     name = next((n for n in ("full", "service") if n in variants and variants[n]["_preds"]), None)
     if name is None or not val_recs:
         return None
-    from psfa.export.animation import Animation
-    from psfa.render import render_mp4
-
     rec = val_recs[0]
     n = min(len(variants[name]["_preds"][0]), int(cfg.render_seconds * 25))
     audio = rec.audio[: int(n * rec.sample_rate / rec.fps)]

@@ -15,8 +15,14 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
+from psfa.bench import plots
 from psfa.bench.config import SpeedConfig
+from psfa.bench.machine import describe, peak_matmul_flops
+from psfa.bench.network import measure_network, precision_error
 from psfa.bench.report import write_markdown, write_results
+from psfa.bench.speed_report import headline_rows, speed_markdown
+from psfa.pipeline import default_base_model
+from psfa.settings import get_settings
 
 log = logging.getLogger(__name__)
 
@@ -64,8 +70,6 @@ def _topic_kwargs(topic: str, module) -> tuple[dict, str]:
 
     if topic != "method" or "parts" not in inspect.signature(module.run).parameters:
         return {}, ""
-    from psfa.pipeline import default_base_model
-
     if (default_base_model() / "meta.json").is_file():
         return {}, ""
     default = inspect.signature(module.run).parameters["parts"].default
@@ -94,20 +98,12 @@ def _keep_small_files(src: Path, dst: Path) -> list[str]:
 def default_work_dir() -> Path:
     import os
 
-    from psfa.settings import get_settings
-
     env = os.environ.get("PSFA_BENCH_WORK")
     return Path(env) / "speed" if env else get_settings().data_dir / "bench" / "speed"
 
 
 def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None,
               work_dir: Path | None = None) -> dict:
-    from psfa.bench import plots
-    from psfa.bench.machine import describe, peak_matmul_flops
-    from psfa.bench.network import measure_network, precision_error
-    from psfa.pipeline import default_base_model
-    from psfa.bench.speed_report import headline_rows, speed_markdown
-
     report = progress or (lambda stage, fraction: None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

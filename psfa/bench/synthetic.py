@@ -21,9 +21,10 @@ import numpy as np
 
 from psfa.bench import metrics as M
 from psfa.bench.config import SyntheticQualityConfig
-from psfa.bench.variants import (TrainedVariant, audio_driven, clip_windows, motion_swap, style_code_of,
-                                 train_variant)
+from psfa.bench.variants import TrainedVariant, audio_driven, clip_windows, motion_swap, style_code_of, train_variant
 from psfa.data.corpus import Corpus
+from psfa.data.synth import SynthConfig, corpus_subjects, restyle, synthesize_corpus
+from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +45,6 @@ class SyntheticSplit:
 
 def make_split(cfg: SyntheticQualityConfig, work_dir: Path) -> SyntheticSplit:
     """Generate (or reuse) the corpus and split it into training and held-out corpora."""
-    from psfa.data.synth import SynthConfig, corpus_subjects, synthesize_corpus
-
     work_dir = Path(work_dir)
     tag = f"synth-{cfg.subjects}x{cfg.sentences}-seed{cfg.corpus_seed}"
     root = work_dir / tag
@@ -94,8 +93,6 @@ def bilabial_spans(clip, fps: float = 25.0) -> list[tuple[int, int]]:
 
 def evaluate_variant(variant: TrainedVariant, split: SyntheticSplit, topology) -> dict:
     """Every synthetic metric of one trained variant (see the module docstring)."""
-    from psfa.data.synth import restyle
-
     feat = variant.featurizer()
     held = split.heldout
     clips = {i.id: held.load(i.id) for i in held.infos}
@@ -161,8 +158,6 @@ def evaluate_variant(variant: TrainedVariant, split: SyntheticSplit, topology) -
 
 def run_synthetic(cfg: SyntheticQualityConfig, work_dir: Path, progress: Progress | None = None) -> dict:
     """Generate, split, train every variant, evaluate. Returns the ``synthetic`` part of results.json."""
-    from psfa.topology import get_topology
-
     report = progress or (lambda stage, fraction: None)
     t0 = time.perf_counter()
     report("corpus", 0.0)

@@ -19,6 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.bench.machine import describe
+from psfa.topology import get_topology
+from psfa.tracking import TrackConfig, track
+from psfa.tracking.quality import lip_speech_sync
+from psfa.tracking.smoothing import PRESETS, closure_lift_mm, jitter_mm, smooth_motion
+from psfa.tracking.synthetic import warped_astronaut
+
 log = logging.getLogger(__name__)
 
 
@@ -41,9 +48,6 @@ def peak_rss_mb() -> float:
 def _timed_track(path: str, config_kw: dict, queue) -> None:  # noqa: ANN001
     """Child process: track once and report wall and CPU seconds, frames and peak RSS."""
     import time
-
-    from psfa.topology import get_topology
-    from psfa.tracking import TrackConfig, track
 
     get_topology()
     base_rss = peak_rss_mb()
@@ -110,11 +114,6 @@ def _write_video(path: Path, frames: np.ndarray, seconds: float) -> Path:
 
 def still_jitter(work: Path, frames: int) -> dict:
     """A still photo repeated: every displacement is noise. With and without warm-up and smoothing."""
-    from psfa.topology import get_topology
-    from psfa.tracking import TrackConfig, track
-    from psfa.tracking.smoothing import jitter_mm
-    from psfa.tracking.synthetic import warped_astronaut
-
     seq = warped_astronaut(num_frames=frames, still=True)
     path = _write_video(work / "still.mp4", seq.frames, frames / 25.0)
     topo = get_topology()
@@ -132,10 +131,6 @@ def still_jitter(work: Path, frames: int) -> dict:
 
 def warped_ground_truth(work: Path, frames: int) -> dict:
     """Known lip motion and head roll on a warped photo: recovery errors in mm and degrees."""
-    from psfa.topology import get_topology
-    from psfa.tracking import TrackConfig, track
-    from psfa.tracking.synthetic import warped_astronaut
-
     seq = warped_astronaut(num_frames=frames)
     rec = track(_write_video(work / "warped.mp4", seq.frames, frames / 25.0), config=TrackConfig(min_seconds=0.5))
     topo = get_topology()
@@ -161,10 +156,6 @@ def warped_ground_truth(work: Path, frames: int) -> dict:
 
 def smoothing_tradeoff(video: Path, end_s: float) -> dict:
     """Per preset: jitter of stable and lip vertices and the lift of lip closures (vs no smoothing)."""
-    from psfa.topology import get_topology
-    from psfa.tracking import TrackConfig, track
-    from psfa.tracking.smoothing import PRESETS, closure_lift_mm, jitter_mm, smooth_motion
-
     topo = get_topology()
     rec = track(video, config=TrackConfig(min_seconds=1.0, smoothing="none", end_s=end_s))
     raw = rec.displacements
@@ -185,10 +176,6 @@ def smoothing_tradeoff(video: Path, end_s: float) -> dict:
 
 def lip_sync_table(videos: list[Path], end_s: float) -> list[dict]:
     """Lip activity vs speech envelope per clip, with a circular-shift null (no true relation)."""
-    from psfa.topology import get_topology
-    from psfa.tracking import TrackConfig, track
-    from psfa.tracking.quality import lip_speech_sync
-
     topo = get_topology()
     rng = np.random.default_rng(0)
     rows = []
@@ -206,8 +193,6 @@ def lip_sync_table(videos: list[Path], end_s: float) -> list[dict]:
 
 def run(out_dir: Path, quick: bool = False) -> dict:
     """Run the tracking benchmark; writes ``out_dir/tracking.json`` and returns the figures."""
-    from psfa.bench.machine import describe
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     result: dict = {"machine": describe(), "quick": quick}

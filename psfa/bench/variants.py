@@ -14,8 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.audio.features import get_featurizer
+from psfa.audio.windows import audio_windows
 from psfa.bench.config import TrainBudget
 from psfa.data.corpus import Corpus
+from psfa.data.features import corpus_features
+from psfa.inference.generate import generate
+from psfa.inference.style import extract_style
+from psfa.training.checkpoint import load_checkpoint
+from psfa.training.loop import train
 from psfa.training.presets import TrainConfig, apply_ablation, get_preset
 
 log = logging.getLogger(__name__)
@@ -72,8 +79,6 @@ class TrainedVariant:
         return ck is not None and ck.model.decomposition.style_encoder is not None
 
     def featurizer(self):
-        from psfa.audio.features import get_featurizer
-
         ck = next(iter(self.checkpoints.values()))
         return get_featurizer(ck.featurizer)
 
@@ -81,9 +86,6 @@ class TrainedVariant:
 def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subjects: list[str], out_dir: Path,
                   identity: np.ndarray | None = None, device: str = "auto") -> TrainedVariant:
     """Train ``variant`` on ``corpora``; ``baseline`` trains one model per subject in ``subjects``."""
-    from psfa.training.checkpoint import load_checkpoint
-    from psfa.training.loop import train
-
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
     if variant == "baseline":
@@ -114,16 +116,11 @@ def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subj
 
 # Driving the models -----------------------------------------------------------------------------
 def clip_windows(corpus: Corpus, clip_id: str, featurizer, num_frames: int) -> np.ndarray:
-    from psfa.data.features import corpus_features
-    from psfa.audio.windows import audio_windows
-
     return audio_windows(corpus_features(corpus, clip_id, featurizer), num_frames, featurizer.silence)
 
 
 def audio_driven(variant: TrainedVariant, subject: str, windows: np.ndarray, silence: np.ndarray) -> np.ndarray:
     """Audio windows ``(T, 16, D)`` -> ``(T, N, 3)`` mm in ``subject``'s style (its own model for baseline)."""
-    from psfa.inference.generate import generate
-
     ck = variant.checkpoint_for(subject)
     return generate(ck.model, windows, variant.style_for(subject), silence)
 
@@ -150,8 +147,6 @@ def motion_swap(variant: TrainedVariant, motion: np.ndarray, style: np.ndarray) 
 
 def style_code_of(variant: TrainedVariant, motion: np.ndarray) -> np.ndarray | None:
     """E_S code of one whole sequence; ``None`` for variants without a style encoder."""
-    from psfa.inference.style import extract_style
-
     if not variant.has_encoder:
         return None
     return extract_style(variant.shared.model, motion)
