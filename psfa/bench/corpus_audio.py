@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import platform
 import statistics
 import tempfile
 import time
@@ -50,9 +52,6 @@ def _median_time(fn, repeats: int) -> tuple[float, object]:
 
 
 def _machine() -> dict:
-    import os
-    import platform
-
     try:
         return describe()
     except Exception:  # noqa: BLE001 - the description is informative only
@@ -167,8 +166,6 @@ def bench_pairing(corpus_root: Path, quick: bool) -> dict:
 
 
 def _shared_data() -> Path | None:
-    import os
-
     root = Path(os.environ.get("PSFA_SHARED_DATA", Path(__file__).resolve().parents[3] / "shared" / "data"))
     return root if (root / "MANIFEST.tsv").is_file() else None
 
@@ -234,8 +231,6 @@ def run(out_dir: Path, quick: bool) -> dict:
         corpus_root = Path(result["synthesis"].pop("corpus"))
         result["pairing"] = bench_pairing(corpus_root, quick)
         result["domain_gap"] = bench_domain_gap(corpus_root, quick)
-    import os
-
     result["machine"]["load_average_1m_end"] = round(os.getloadavg()[0], 2)
     (out_dir / "corpus_audio.json").write_text(json.dumps(result, indent=1))
     return result

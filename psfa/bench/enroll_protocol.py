@@ -142,8 +142,6 @@ def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
     done = work / "model" / "style.json"
     if cfg.reuse_enrolled and done.is_file():  # rescoring: the enrolled model of an earlier run
-        import json
-
         meta = json.loads((work / "model" / "meta.json").read_text())
         info = {k: meta.get("metrics", {}).get(k) for k in ("steps", "steps_planned", "train_seconds",
                                                               "windows_per_second", "subject_seconds", "budget_met",

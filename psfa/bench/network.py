@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +41,6 @@ def _median_seconds(fn, repeats: int) -> float:
 
 def build_network(preset: str, featurizer: str = "logmel"):
     """A randomly initialised model of ``preset`` on the default topology, and its featurizer."""
-    from dataclasses import replace
-
     cfg = get_preset(preset)
     feat = get_featurizer(cfg.featurizer or featurizer)
     mc = cfg.model

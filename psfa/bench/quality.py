@@ -7,6 +7,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from psfa.bench import plots
 from psfa.bench.config import RealQualityConfig, SyntheticQualityConfig
 from psfa.bench.machine import describe
@@ -67,8 +69,6 @@ def run_quality(out_dir: Path, work_dir: Path, synthetic: SyntheticQualityConfig
 
 
 def _synthetic_plots(syn: dict, out_dir: Path) -> dict[str, str]:
-    import numpy as np
-
     files = {}
     var = syn["variants"]
     subjects = syn["corpus"]["subjects"]

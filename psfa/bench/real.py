@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import re
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,8 +169,6 @@ def enroll_variant(person: Person, train_recs: list, aux: list[Corpus], work: Pa
 
 def person_corpus(person: Person, recordings: list, root: Path) -> Corpus:
     """The person's training clips as a corpus (rebuilt every run)."""
-    import shutil
-
     shutil.rmtree(root, ignore_errors=True)
     corpus = Corpus.create(root, recordings[0].topology)
     clips = []

@@ -9,9 +9,13 @@ runs them, adds the network measurements of :mod:`psfa.bench.network`, and write
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
+import os
+import shutil
 import time
 import traceback
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Callable
 
@@ -32,8 +36,6 @@ Progress = Callable[[str, float], None]
 def topic_module_name(topic: str) -> str:
     """The module of a speed suite: a ``psfa.bench`` entry point of that name (suites of other packages,
     e.g. the service's API latency in ``service.bench``), else ``psfa.bench.<topic>``."""
-    from importlib.metadata import entry_points
-
     for ep in entry_points(group="psfa.bench"):
         if ep.name == topic:
             return ep.value
@@ -66,8 +68,6 @@ def run_topic(topic: str, out_dir: Path, quick: bool) -> dict:
 
 def _topic_kwargs(topic: str, module) -> tuple[dict, str]:
     """Arguments beyond (out_dir, quick): the method suite's fine-tuning part needs a base model."""
-    import inspect
-
     if topic != "method" or "parts" not in inspect.signature(module.run).parameters:
         return {}, ""
     if (default_base_model() / "meta.json").is_file():
@@ -83,8 +83,6 @@ _KEEP_MAX_BYTES = 1 << 20
 
 
 def _keep_small_files(src: Path, dst: Path) -> list[str]:
-    import shutil
-
     kept = []
     for f in sorted(Path(src).glob("*")):
         if f.is_file() and not f.name.startswith(".") and f.suffix in _KEEP_SUFFIXES \
@@ -96,8 +94,6 @@ def _keep_small_files(src: Path, dst: Path) -> list[str]:
 
 
 def default_work_dir() -> Path:
-    import os
-
     env = os.environ.get("PSFA_BENCH_WORK")
     return Path(env) / "speed" if env else get_settings().data_dir / "bench" / "speed"
 

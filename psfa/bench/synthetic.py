@@ -12,6 +12,7 @@ bilabial closure of the lips on the exact /p b m/ timings of the generator.
 from __future__ import annotations
 
 import logging
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,8 +73,6 @@ def _sub_corpus(full: Corpus, root: Path, keep) -> Corpus:
         existing = Corpus(root)
         if {c.id for c in existing.infos} == wanted:
             return existing
-        import shutil
-
         shutil.rmtree(root)
     corpus = Corpus.create(root, full.topology)
     corpus.add_many([full.load(i) for i in sorted(wanted)])

@@ -14,6 +14,7 @@ import multiprocessing as mp
 import os
 import statistics
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -40,15 +41,13 @@ def peak_rss_mb() -> float:
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024.0
-    import resource
+    import resource  # Unix only, and only where /proc is missing
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _timed_track(path: str, config_kw: dict, queue) -> None:  # noqa: ANN001
     """Child process: track once and report wall and CPU seconds, frames and peak RSS."""
-    import time
-
     get_topology()
     base_rss = peak_rss_mb()
     cpu0 = time.process_time()

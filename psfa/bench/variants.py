@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from psfa.audio.features import get_featurizer
 from psfa.audio.windows import audio_windows
@@ -131,8 +132,6 @@ def motion_swap(variant: TrainedVariant, motion: np.ndarray, style: np.ndarray) 
     The content encoder's history is the first frame repeated (as in pass 2 of training).
     ``None`` for variants without a style input.
     """
-    import torch
-
     ck = variant.shared
     if ck is None or not ck.model.decomposition.has_style:
         return None
