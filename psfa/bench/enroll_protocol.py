@@ -347,6 +347,26 @@ def enroll_markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _label_by_schedule(part: dict) -> dict:
+    """``part`` with each base named after the run's schedule overrides too (``shipped max_steps=100``),
+    so runs of one base with different schedules can be merged side by side."""
+    overrides = (part.get("config") or {}).get("overrides") or []
+    if not overrides:
+        return part
+    suffix = " ".join(f"{k}={_short(v)}" for k, v in overrides)
+    name = {b: f"{b} {suffix}" for b in part["bases"]}
+    persons = [dict(p, bases={name[b]: v for b, v in p["bases"].items()}) for p in part["persons"]]
+    return dict(part, bases={name[b]: v for b, v in part["bases"].items()},
+                by_base={name[b]: v for b, v in part["by_base"].items()}, persons=persons)
+
+
+def _short(value) -> str:
+    """An override's value for a label: lists and tuples joined by commas, numbers as they are."""
+    if isinstance(value, (list, tuple)):
+        return ",".join(map(str, value))
+    return str(value)
+
+
 def merge_results(parts: list[dict]) -> dict:
     """One results dict from runs of the same persons on different bases (e.g. one process per base,
     side by side on one machine). Persons must match; bases must not repeat."""
@@ -356,7 +376,7 @@ def merge_results(parts: list[dict]) -> dict:
     out.update({"bases": {}, "by_base": {}, "persons": [dict(p, bases={}, files=dict(p.get("files", {})))
                                                       for p in parts[0]["persons"]]})
     names = [p["subject"] for p in parts[0]["persons"]]
-    for part in parts:
+    for part in map(_label_by_schedule, parts):
         if [p["subject"] for p in part["persons"]] != names:
             raise UserError("the runs to merge do not cover the same persons in the same order")
         clash = set(part["bases"]) & set(out["bases"])

@@ -59,6 +59,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: rescore the models an earlier run enrolled in --work (no training)")
     q.add_argument("--subject-repeat", type=int, default=None, metavar="N",
                    help="with --enroll: visit the subject's windows N times per epoch (schedule study)")
+    q.add_argument("--freeze", default=None, metavar="PREFIXES",
+                   help="with --enroll: comma-separated parameter-name prefixes kept at the base model's values "
+                        "while fine-tuning, e.g. audio_encoder (schedule study)")
+    q.add_argument("--lr", type=float, default=None, help="with --enroll: fine-tuning learning rate (schedule study)")
     q.add_argument("--closure", type=float, default=None, metavar="W",
                    help="with --enroll: weight of the bilabial closure term while fine-tuning (loss study)")
     q.add_argument("--lip-weight", type=float, default=None, metavar="W",
@@ -214,8 +218,10 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     machine = describe()
     t0 = time.perf_counter()
     repeat = (args.subject_repeat,) if args.subject_repeat else None
+    frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
-                                          ("corpus_repeats", repeat), ("motion", _motion_override(args)))
+                                          ("corpus_repeats", repeat), ("motion", _motion_override(args)),
+                                          ("frozen", frozen), ("lr", args.lr))
                       if v is not None)
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))

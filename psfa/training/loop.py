@@ -161,7 +161,7 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
         raise UserError(f"model expects {model.config.audio.feature_dim}-d audio features, featurizer "
                         f"{featurizer.name!r} gives {featurizer.dim}")
     model.to(dev).train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+    optimizer = torch.optim.Adam(_trainable(model, config.frozen), lr=config.lr)
     start_epoch, step = 0, 0
     if resume:
         resume_state = load_optimizer_state(out_dir, optimizer)
@@ -226,6 +226,27 @@ def corpus_sources(corpora: list[Corpus]) -> list[dict]:
                 except (OSError, ValueError):
                     pass
         out.append(entry)
+    return out
+
+
+def _trainable(model: torch.nn.Module, frozen: tuple[str, ...]) -> list[torch.nn.Parameter]:
+    """The parameters to optimise: all but those whose name starts with one of ``frozen`` (these get
+    ``requires_grad = False``). Raises if a prefix names no parameter or nothing is left to train."""
+    named = list(model.named_parameters())
+    unknown = [p for p in frozen if not any(n.startswith(p) for n, _ in named)]
+    if unknown:
+        raise UserError(f"frozen names no parameter: {', '.join(unknown)} (prefixes of the model's parameter names, "
+                        "e.g. audio_encoder, decomposition.decoder)")
+    out = []
+    for name, param in named:
+        keep = any(name.startswith(p) for p in frozen)
+        param.requires_grad_(not keep)
+        if not keep:
+            out.append(param)
+    if not out:
+        raise UserError("frozen leaves no parameter to train")
+    if frozen:
+        log.info("training %d of %d parameter tensors (frozen: %s)", len(out), len(named), ", ".join(frozen))
     return out
 
 

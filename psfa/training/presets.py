@@ -68,6 +68,9 @@ class TrainConfig:
     """Fine-tuning presets: mix auxiliary (synthetic) clips into the subject's batches."""
     augment: AugmentConfig | None = None
     """Audio augmentation of the training clips (noise, reverb, band limits, codec, gain); None: clean."""
+    frozen: tuple[str, ...] = ()
+    """Parameter-name prefixes kept at their initial values (e.g. ``("audio_encoder",)`` fine-tunes the
+    decomposition network only; names as in ``JointModel.named_parameters()``)."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""
@@ -101,6 +104,11 @@ def _paper_model() -> ModelConfig:
 #: The base model's audio features: log-mel (40) beside the speech embedding (96); see docs/method.md.
 BASE_FEATURIZER = "logmel+speechemb"
 BASE_FEATURE_DIM = 40 + 96
+
+
+#: Motion loss weights of enrollment: lip x25 and the closure term x5 won the enroll-job loss study
+#: (docs/benchmarks/quality-enroll-loss); frozen, so one instance is shared safely.
+ENROLL_MOTION = MotionLossConfig(lip_weight=25.0, closure_weight=5.0)
 
 
 def _base_model() -> ModelConfig:
@@ -165,7 +173,7 @@ def _presets() -> dict[str, TrainConfig]:
         # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss)
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
                             batch_pairs=8, max_steps=300, max_seconds=900.0, corpus_repeats=(3,),
-                            motion=MotionLossConfig(lip_weight=25.0, closure_weight=5.0)),
+                            motion=ENROLL_MOTION),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
                             pca_frames=2000, replay_aux=False),
     }

@@ -110,3 +110,14 @@ def test_runs_on_two_bases_merge_into_one_comparison(tmp_path, capsys):
                  "--out", str(out)]) == 0
     assert json.loads((out / "results.json").read_text())["bases"] == {"today": "/x/today", "new": "/x/new"}
     assert main(["bench", "quality", "--enroll", "--merge", str(tmp_path / "nothing"), "--out", str(out)]) == 2
+
+
+def test_schedule_runs_of_one_base_merge_under_their_overrides():
+    """Runs of the same base with different step budgets are told apart by their overrides."""
+    from psfa.bench.enroll_protocol import merge_results
+
+    short, plain = _fake_run("shipped"), _fake_run("shipped")
+    short["config"] = {"overrides": [["max_steps", 100], ["frozen", ["audio_encoder"]]]}
+    merged = merge_results([plain, short])
+    assert list(merged["bases"]) == ["shipped", "shipped max_steps=100 frozen=audio_encoder"]
+    assert set(merged["persons"][1]["bases"]) == set(merged["bases"]) == set(merged["by_base"])

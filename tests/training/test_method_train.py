@@ -102,3 +102,21 @@ def test_the_model_card_says_whether_it_may_ship(synth_corpus, tmp_path):
         {"video": "b.mp4", "person": "b", "license": "x", "use": "measure-only", "skipped": "too short"}]})
     card = model_card(meta)
     assert "| a.mp4 | a |  |  | research | measure-only |" in card and "b.mp4" not in card and "No:" in card
+
+
+def test_frozen_parameters_keep_their_initial_values(synth_corpus, tmp_path):
+    """``frozen=("audio_encoder",)`` fine-tunes the decomposition network only: the audio encoder's
+    weights leave training bit-identical, the decoder's change."""
+    from psfa.errors import UserError
+
+    base = tmp_path / "base"
+    train(get_preset("tiny", max_steps=1), [synth_corpus], base, threads=1)
+    out = tmp_path / "ft"
+    train(get_preset("tiny", max_steps=2, frozen=("audio_encoder",)), [synth_corpus], out, init=base, threads=1)
+    before = dict(load_checkpoint(base).model.named_parameters())
+    after = dict(load_checkpoint(out).model.named_parameters())
+    assert all(torch.equal(before[n], p) for n, p in after.items() if n.startswith("audio_encoder"))
+    assert any(not torch.equal(before[n], p) for n, p in after.items() if n.startswith("decomposition.decoder"))
+    with pytest.raises(UserError, match="no parameter"):
+        train(get_preset("tiny", max_steps=1, frozen=("audio_encodr",)), [synth_corpus], tmp_path / "x",
+              init=base, threads=1)
