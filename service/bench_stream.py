@@ -11,6 +11,9 @@ service`` on a fresh data dir, one ready subject on the shipped base checkpoint)
   frames/s per stream, and the server's own figures (its end summaries);
 - one stream as fast as flow control allows, float32, against the whole-file animation of the same
   audio (max abs difference, mm), with the whole-file gain and with the running gain;
+- the CPU cost of one stream's steps in this process (:func:`step_cpu`: thread CPU ms per second of
+  streamed audio, 20 ms chunks, the median of several runs) for several ``step_frames`` and both
+  precisions, a figure that a loaded machine disturbs less than the latencies;
 - the 1-minute load average around each phase (the machine is shared).
 
 Writes ``OUT/streaming.json``; the numbers go to docs/benchmarks/streaming.md by hand.
@@ -88,6 +91,53 @@ def equality(url: str, key: str, audio: np.ndarray) -> dict:
     return out
 
 
+def step_cpu(audio: np.ndarray, runs: int = 5) -> list[dict]:
+    """Thread CPU ms per second of audio of one stream's steps (featurize, decode) fed 20 ms chunks, in
+    this process with one torch thread, for ``step_frames`` 1, 2, 4 and the precisions ``fp32`` / ``bf16``
+    (median of ``runs``)."""
+    import torch
+
+    from psfa.audio.features import get_featurizer
+    from psfa.inference.pipeline import default_base_model
+    from psfa.training.checkpoint import load_checkpoint
+    from psfa.training.device import torch_threads
+    from service.streaming.engine import Loaded
+    from service.streaming.features import stream_parts
+    from service.streaming.session import StreamSession
+
+    ck = load_checkpoint(default_base_model())
+    feat = get_featurizer(ck.featurizer)
+    style = np.zeros(ck.model.config.decomposition.style_dim, np.float32) if ck.model.decomposition.has_style else None
+    loaded = Loaded(ck, feat, stream_parts(ck.featurizer), style)
+    seconds = audio.size / 16000
+
+    def once(precision: str, frames: int) -> tuple[float, float]:
+        session = StreamSession(loaded, style, None, precision, frames)
+        feat_s = total_s = 0.0
+        for i in range(0, audio.size, 320):
+            session.push(audio[i:i + 320])
+            if session.pending:
+                c0 = time.thread_time()
+                with session.lock:
+                    got = session.windows.step()
+                c1 = time.thread_time()
+                session.decoder.push(got.windows)
+                feat_s += c1 - c0
+                total_s += time.thread_time() - c0
+        return 1000 * feat_s / seconds, 1000 * total_s / seconds
+
+    configs = [("fp32", 1), ("fp32", 2), ("fp32", 4), ("bf16", 1), ("bf16", 4)]
+    got: dict = {c: [] for c in configs}
+    with torch_threads(1), torch.no_grad():
+        for _ in range(runs):
+            for c in configs:
+                got[c].append(once(*c))
+    return [{"precision": p, "step_frames": f,
+             "featurize_ms_per_audio_s": round(float(np.median([g[0] for g in got[(p, f)]])), 1),
+             "total_ms_per_audio_s": round(float(np.median([g[1] for g in got[(p, f)]])), 1)}
+            for p, f in configs]
+
+
 def run(out_dir: Path, streams: list[int], seconds: float) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     audio = _speech(seconds)
@@ -102,6 +152,9 @@ def run(out_dir: Path, streams: list[int], seconds: float) -> dict:
             asyncio.run(stream_audio(svc.url, svc.key, audio[:32000], "sub_latency"))  # loads the stream parts
             results = {"machine": {"cpus": os.cpu_count(), "load_avg_1m_start": round(os.getloadavg()[0], 2)},
                        "equality": equality(svc.url, svc.key, audio), "realtime": []}
+            load0 = os.getloadavg()[0]
+            results["step_cpu"] = {"runs": step_cpu(audio), "load_avg_1m": [round(load0, 2),
+                                                                              round(os.getloadavg()[0], 2)]}
             for n in streams:
                 log.info("%d concurrent real-time streams", n)
                 results["realtime"].append(concurrent_realtime(svc.url, svc.key, audio, n))

@@ -133,7 +133,7 @@ async def stream(ws: WebSocket) -> None:
 
 async def _serve(ws: WebSocket, engine) -> None:
     from service.routes.animations import _resolve_style
-    from service.streaming.session import StreamSession, pcm16_to_float
+    from service.streaming.session import StreamSession, pcm16_to_float, stream_precision
 
     cfg = engine.config
     principal = await run_in_threadpool(_principal_of, ws)
@@ -146,7 +146,8 @@ async def _serve(ws: WebSocket, engine) -> None:
     loaded = await loop.run_in_executor(engine.pool, engine.load, style)
     settings = ws.app.state.settings
     session = await loop.run_in_executor(engine.pool, lambda: StreamSession(
-        loaded, loaded.style, start.get("gain_db"), settings.inference_precision))
+        loaded, loaded.style, start.get("gain_db"), stream_precision(settings.inference_precision, cfg.precision),
+        cfg.step_frames))
     dtype = start.get("dtype") or cfg.default_dtype
     sid = "str_" + secrets.token_hex(8)
     await ws.send_json(_start_message(sid, style, loaded, session, dtype, cfg, bool(start.get("mesh"))))

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: Audio past the end of a feature frame that each featurizer part needs before the frame is final
-#: (measured: tests/service/test_stream_features.py), in ms. Parts not listed cannot stream (``phones``
-#: needs a transcript of the whole utterance, ``logmelcmn`` an utterance-wide mean).
-LOOKAHEAD_MS: dict[str, float] = {"logmel": 20.0, "speechemb": 400.0}
-
-#: Audio before the first unsettled feature frame that each part reads (its left receptive field, with
-#: a margin), in ms.
-CONTEXT_MS: dict[str, float] = {"logmel": 40.0, "speechemb": 1000.0}
+#: Audio past the end of a feature frame that each featurizer part needs before the frame is final, in
+#: ms (service/streaming/parts.py: ``logmel`` frame k reads samples up to 320 k + 360; ``speechemb``
+#: frame k interpolates between the embedding windows either side of its centre, and an odd frame's
+#: later window ends 402 ms past the frame). Parts not listed cannot stream (``phones`` needs a transcript
+#: of the whole utterance, ``logmelcmn`` an utterance-wide mean).
+LOOKAHEAD_MS: dict[str, float] = {"logmel": 20.0, "speechemb": 402.0}
 
 
 @dataclass(frozen=True)
@@ -33,5 +31,14 @@ class StreamConfig:
     """Threads of the process's streaming pool (featurization and inference run there, off the event loop)."""
     max_sessions: int = 16
     """Open streams per process; one more is refused (``unavailable``)."""
+    step_frames: int = 4
+    """Video frames a step waits for (one featurize + decode per ``step_frames`` * 40 ms of audio; the
+    end and a backlog make any number). Each step has a fixed cost (the network's and the embedding
+    CNN's call overheads): 4 costs about a third of the CPU of 1, for 60 ms more latency on average and
+    120 ms at most (docs/benchmarks/streaming.md); 8 streams fit the loaded 2-core machine with 4."""
+    precision: str = "fp32"
+    """The audio encoder's arithmetic for streams when the service's ``inference_precision`` is ``auto``:
+    a step decodes a few frames, where bf16 autocast costs more than it saves (measured 3x slower per
+    frame at 1-2 frames a call on the AMX machine); an explicit ``fp32`` / ``bf16`` setting wins."""
     default_dtype: str = "float16"
     """Vertex displacements as ``float16`` (half the bytes; ~0.01 mm steps) or ``float32``."""

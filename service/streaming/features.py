@@ -1,25 +1,19 @@
 """Incremental featurization: PCM arriving in pieces -> the audio windows of the video frames it completes.
 
 The whole-file path (:func:`psfa.inference.generate.audio_to_windows`) featurizes the complete,
-loudness-normalised audio at once. Here each featurizer part (``logmel``, ``speechemb``) runs again on
-a short tail of the audio after every step: ``CONTEXT_MS`` of already-final audio before the first
-feature frame that is not final yet, and everything after it. A feature frame is final once
+loudness-normalised audio at once. Here the audio is scaled by one gain (:class:`RunningGain`, or a
+fixed ``gain_db``) as it is featurized, and each featurizer part (``logmel``, ``speechemb``) runs
+incrementally (:mod:`service.streaming.parts`): every feature frame is computed once, when the audio
+it reads has arrived, so a step costs in proportion to the new audio. A feature frame is final once
 ``LOOKAHEAD_MS`` of audio past its end has arrived (:mod:`service.streaming.config`); the final frames
-then equal the whole-file features, because both parts are local in time:
+then equal the whole-file features, because both parts are local in time and the parts run with their
+own loudness normalisation off, which is what the whole-file call does with its gain.
 
-* the audio is scaled by one gain (:class:`RunningGain`, or a fixed ``gain_db``) and the parts run
-  with their own loudness normalisation off, which is what the whole-file call does with its gain;
-* ``speechemb`` adds a seeded dither by sample position *within the call*; a tail that starts at
-  sample ``origin`` gets the difference to the dither of its absolute position added
-  (:class:`_DitherStream`), so it sees exactly the dither the whole file saw;
-* tails start on multiples of 640 samples (40 ms: the log-mel hop, the embedding's stride), so their
-  frames line up with the whole file's;
-* at the end, ``0.5 s`` of explicit (dithered) silence follows the audio, as the whole-file call pads it.
-
-What remains different: the ``speechemb`` mel front end clips at 80 dB below the loudest mel frame
-*of its call*, so in near-silence a tail may keep a value the whole file clips (measured: at most
-~0.005 in features whose scale is ~70), and with ``RunningGain`` the gain of the early frames is
-estimated from less audio than the whole-file gain.
+What remains different: the ``speechemb`` mel front end clips at 80 dB below the loudest mel value of
+its call; a stream clips at 80 dB below the loudest value so far, so until the loudest part of the
+audio has arrived a near-silent band may keep a value the whole file clips (measured in
+docs/benchmarks/streaming.md); with ``RunningGain`` the gain of the early audio is estimated from less
+audio than the whole-file gain (each sample is scaled by the gain when its step featurizes it).
 
 Shapes: PCM ``(S,)`` float32 16 kHz; features ``(F, D)`` at 50 fps; windows ``(T, W, D)`` for 25 fps
 video frames (:mod:`psfa.audio.windows`).
@@ -36,12 +30,11 @@ from psfa.audio.decode import SAMPLE_RATE
 from psfa.audio.features import HOP, get_featurizer
 from psfa.audio.windows import audio_windows
 from psfa.errors import UserError
-from service.streaming.config import CONTEXT_MS, LOOKAHEAD_MS
+from service.streaming.config import LOOKAHEAD_MS
+from service.streaming.parts import part_stream
 
-#: tails start on multiples of this many samples (two feature hops: one 25 fps video frame)
+#: samples per 25 fps video frame (two feature hops)
 ALIGN = 2 * HOP
-#: SpeechEmbedding pads each call with this much silence on both sides before dithering it
-_EMBED_PAD = SAMPLE_RATE // 2
 #: video frames per second, feature frames per video frame
 FPS = 25.0
 _FEATURES_PER_FRAME = 2
@@ -79,15 +72,25 @@ class RunningGain:
         self.target_dbfs = target_dbfs
         self.max_gain_db = max_gain_db
         self.frame = frame
-        self._energy = np.zeros(0, np.float64)
+        self._buf = np.zeros(1024, np.float64)  # frame energies in [:_n] (grown by doubling)
+        self._n = 0
         self._rest = np.zeros(0, np.float32)
 
+    @property
+    def _energy(self) -> np.ndarray:
+        return self._buf[:self._n]
+
     def feed(self, pcm: np.ndarray) -> None:
-        x = np.concatenate([self._rest, pcm])
+        x = np.concatenate([self._rest, pcm]) if self._rest.size else pcm
         n = x.size // self.frame
         if n:
-            e = np.mean(np.square(x[:n * self.frame].reshape(n, self.frame), dtype=np.float64), axis=1)
-            self._energy = np.concatenate([self._energy, e])
+            if self._n + n > self._buf.size:
+                grown = np.zeros(max(self._n + n, 2 * self._buf.size), np.float64)
+                grown[:self._n] = self._buf[:self._n]
+                self._buf = grown
+            self._buf[self._n:self._n + n] = np.mean(np.square(x[:n * self.frame].reshape(n, self.frame),
+                                                               dtype=np.float64), axis=1)
+            self._n += n
         self._rest = x[n * self.frame:]
 
     def gain(self) -> float:
@@ -101,29 +104,6 @@ class RunningGain:
         if rms <= 1e-9:
             return 1.0
         return 10.0 ** (min(self.max_gain_db, self.target_dbfs - 20.0 * math.log10(rms)) / 20.0)
-
-
-class _DitherStream:
-    """The seed-0 standard-normal stream of :mod:`psfa.audio.embedding` (the same numbers whatever the
-    lengths drawn), kept from a moving start so a long stream holds only its tail."""
-
-    def __init__(self) -> None:
-        self._rng = np.random.default_rng(0)
-        self._start = 0
-        self._values = np.zeros(0, np.float32)
-
-    def span(self, start: int, stop: int) -> np.ndarray:
-        """Values ``start .. stop - 1`` (``start`` never below an earlier call's)."""
-        if start < self._start:
-            raise ValueError("the dither stream was dropped before this position")
-        have = self._start + self._values.size
-        if stop > have:
-            self._values = np.concatenate([self._values, self._rng.standard_normal(stop - have).astype(np.float32)])
-        drop = start - self._start
-        if drop:
-            self._values = self._values[drop:]
-            self._start = start
-        return self._values[:stop - start]
 
 
 @dataclass
@@ -146,15 +126,14 @@ class IncrementalWindows:
     def __init__(self, featurizer, parts: list, gain_db: float | None = None) -> None:
         self.silence = np.asarray(featurizer.silence, np.float32)
         self.parts = parts
+        self.streams = [part_stream(p) for p in parts]
         self.fixed_gain = None if gain_db is None else 10.0 ** (float(gain_db) / 20.0)
         self.running = RunningGain()
         self.lookahead = [int(round(LOOKAHEAD_MS[p.name] * SAMPLE_RATE / 1000.0)) for p in parts]
-        self.context = max(int(round(CONTEXT_MS[p.name] * SAMPLE_RATE / 1000.0)) for p in parts)
-        self._dither = _DitherStream() if any(p.name == "speechemb" for p in parts) else None
         self.received = 0            # samples pushed
         self.ended = False
-        self._audio = np.zeros(0, np.float32)
-        self._audio_start = 0        # absolute sample of self._audio[0] (a multiple of ALIGN)
+        self._flushed = False        # the parts were told of the end
+        self._pending: list[np.ndarray] = []  # pushed audio not yet given to the parts
         self._feats = np.zeros((0, self.silence.size), np.float32)
         self._feat_start = 0         # absolute feature frame of self._feats[0] (even)
         self.next_frame = 0          # the first video frame not returned yet
@@ -165,7 +144,7 @@ class IncrementalWindows:
         if self.ended:
             raise ValueError("the stream has ended")
         pcm = np.asarray(pcm, np.float32).reshape(-1)
-        self._audio = np.concatenate([self._audio, pcm])
+        self._pending.append(pcm)
         self.received += pcm.size
         if self.fixed_gain is None:
             self.running.feed(pcm)
@@ -216,47 +195,31 @@ class IncrementalWindows:
         return self.fixed_gain if self.fixed_gain is not None else self.running.gain()
 
     def _featurize(self, upto: int) -> None:
-        """Make feature frames up to ``upto`` (absolute, exclusive) final."""
+        """Give the parts the audio that arrived (scaled by the gain now) and make feature frames up to
+        ``upto`` (absolute, exclusive) final."""
+        if self._pending:
+            audio = self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending)
+            self._pending = []
+            audio = audio * np.float32(self.gain())
+            for s in self.streams:
+                s.feed(audio)
+        if self.ended and not self._flushed:
+            for s in self.streams:
+                s.end()
+            self._flushed = True
         have = self._feat_start + len(self._feats)
         if upto <= have:
             return
-        start = self._audio_start
-        seg = self._audio * np.float32(self.gain())
-        if self.ended:
-            seg = np.concatenate([seg, np.zeros(_EMBED_PAD, np.float32)])
-        outs = []
-        for part in self.parts:
-            x = seg
-            if part.name == "speechemb":
-                x = seg + self._dither_correction(part, start, seg.size)
-            f = np.asarray(part(x), np.float32)
-            lo, hi = have - start // HOP, upto - start // HOP
-            if f.shape[0] < hi:
-                f = np.concatenate([f, np.repeat(part.silence[None].astype(np.float32), hi - f.shape[0], 0)])
-            outs.append(f[lo:hi])
-        self._feats = np.concatenate([self._feats, np.concatenate(outs, axis=1)], axis=0)
-
-    def _dither_correction(self, part, start: int, n: int) -> np.ndarray:
-        """What turns the dither a call starting at sample 0 adds into the dither at ``start ..``."""
-        from psfa.audio.embedding import _dither
-
-        scale = np.float32(10.0 ** (part.cfg.dither_dbfs / 20.0))
-        absolute = self._dither.span(_EMBED_PAD + start, _EMBED_PAD + start + n)
-        return (absolute - _dither(_EMBED_PAD + n)[_EMBED_PAD:]) * scale
+        new = [s.take(upto) for s in self.streams]
+        self._feats = np.concatenate([self._feats, new[0] if len(new) == 1 else np.concatenate(new, axis=1)])
 
     def _trim(self) -> None:
-        """Drop features no later window reads and audio no later tail needs."""
+        """Drop features no later window reads."""
         keep_feat = max(0, _FEATURES_PER_FRAME * self.next_frame - _WINDOW_REACH - 2)
         keep_feat -= keep_feat % _FEATURES_PER_FRAME
         if keep_feat > self._feat_start:
             self._feats = self._feats[keep_feat - self._feat_start:]
             self._feat_start = keep_feat
-        final = self._feat_start + len(self._feats)
-        keep_audio = max(0, final * HOP - self.context)
-        keep_audio -= keep_audio % ALIGN
-        if keep_audio > self._audio_start:
-            self._audio = self._audio[keep_audio - self._audio_start:]
-            self._audio_start = keep_audio
 
     @property
     def buffered_samples(self) -> int:

@@ -34,14 +34,23 @@ class Frames:
     latencies: list[float] = field(default_factory=list)
 
 
+def stream_precision(service_precision: str, auto_choice: str = "fp32") -> str:
+    """The audio encoder's arithmetic for a stream: the service's ``inference_precision`` when explicit,
+    else ``auto_choice`` (:attr:`service.streaming.config.StreamConfig.precision`)."""
+    return auto_choice if service_precision == "auto" else service_precision
+
+
 class StreamSession:
     """Audio in, displacement frames out (see the module docstring). ``loaded``: the engine's
-    :class:`~service.streaming.engine.Loaded`; ``style``: the style code or None."""
+    :class:`~service.streaming.engine.Loaded`; ``style``: the style code or None; ``precision``: the
+    audio encoder's (:func:`stream_precision`); ``step_frames``: the frames a step waits for (fewer at
+    the end)."""
 
-    def __init__(self, loaded, style, gain_db: float | None, precision: str = "auto") -> None:
+    def __init__(self, loaded, style, gain_db: float | None, precision: str = "fp32", step_frames: int = 2) -> None:
         self.loaded = loaded
         self.windows = IncrementalWindows(loaded.featurizer, loaded.parts, gain_db)
         self.decoder = StreamingDecoder(loaded.checkpoint.model, style, loaded.featurizer.silence, precision)
+        self.step_frames = max(1, int(step_frames))
         self.lock = threading.Lock()
         self._arrival_end: list[int] = []   # sample count after each audio message
         self._arrival_at: list[float] = []  # its monotonic arrival time
@@ -64,9 +73,10 @@ class StreamSession:
 
     @property
     def pending(self) -> bool:
-        """Whether a step would make frames now."""
+        """Whether a step is due: ``step_frames`` frames are ready (after the end: any)."""
         with self.lock:
-            return self.windows.ready_frames() > self.windows.next_frame
+            ready = self.windows.ready_frames() - self.windows.next_frame
+            return ready >= (1 if self.windows.ended else self.step_frames)
 
     @property
     def done(self) -> bool:

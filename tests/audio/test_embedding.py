@@ -89,3 +89,36 @@ def test_speechemb_dither_is_one_stream_whatever_the_length():
     for n in (10, 16000, embedding._DITHER_CACHED, embedding._DITHER_CACHED + 5):
         expect = np.random.default_rng(0).standard_normal(n).astype(np.float32)
         assert np.array_equal(embedding._dither(n), expect)
+
+
+def test_unclipped_mel_front_end_clipped_as_the_packaged_one_is_bit_identical():
+    """The streaming helper (psfa.audio.embedding.mel_db_session) is the packaged front end without its
+    per-call clip: clipping its output at TOP_DB below the call's loudest value gives the packaged output."""
+    from psfa.audio.embedding import TOP_DB, _sessions, mel_db_session
+
+    rng = np.random.default_rng(3)
+    x = np.zeros(32000, np.float32)
+    x[8000:12000] = 0.9 * np.sin(2 * np.pi * 300 * np.arange(4000) / 16000)  # loud: the clip bites in silence
+    x += 1e-6 * rng.standard_normal(x.size).astype(np.float32)
+    x = (x * 32767.0)[None].astype(np.float32)
+    packaged = _sessions()[0].run(None, {"input": x})[0]
+    raw = mel_db_session().run(None, {"input": x})[0]
+    assert raw.shape == packaged.shape and (raw < raw.max() - TOP_DB).any()
+    assert np.array_equal(np.maximum(raw, raw.max() - np.float32(TOP_DB)), packaged)
+
+
+def test_whole_file_speechemb_is_unchanged_by_the_streaming_helpers():
+    """The helpers streaming uses (window_embeddings, mel_db_session) leave the whole-file path alone:
+    the same features, bit for bit, before and after using them; window_embeddings of the whole file's
+    windows equal its own."""
+    from psfa.audio.embedding import mel_db_session
+
+    feat = get_featurizer("speechemb")
+    x = _burst(1.2)
+    before = feat(x)
+    mel_db_session()
+    mel = np.random.default_rng(0).standard_normal((84, 32)).astype(np.float32)
+    got = feat.window_embeddings(mel, np.array([0, 4, 8]))
+    assert got.shape == (3, 96)
+    assert np.allclose(got, feat._embed_windows(mel, np.array([0, 4, 8])), atol=1e-4)
+    assert np.array_equal(feat(x), before)

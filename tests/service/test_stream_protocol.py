@@ -112,7 +112,7 @@ def test_bad_messages_after_start_get_clear_errors(api, sub) -> None:
     ws, conn, hello = _open(api, sub)
     try:
         assert hello["fps"] == 25.0 and hello["num_vertices"] == 468 and hello["header_bytes"] == 12
-        assert hello["lookahead_ms"] == 560.0 and hello["dtype"] == "float16"
+        assert hello["lookahead_ms"] == 562.0 and hello["dtype"] == "float16"
         conn.send_bytes(b"\x00\x00\x00")
         msg = conn.receive_json()
         assert (msg["code"], "even number") == ("bad-request", "even number") and "even number" in msg["detail"]
@@ -203,3 +203,68 @@ def test_streamed_frames_equal_the_whole_file_animation(api, sub, shared_data) -
           f"{float(np.abs(whole).max()):.2f} mm")
     assert results["fixed gain"] < 0.05, results
     assert results["running gain"] < 1.0, results
+
+
+def _voiced(seconds: float) -> np.ndarray:
+    """A voiced, syllable-paced signal with pauses (speech-like loudness contour)."""
+    t = np.arange(int(seconds * 16000)) / 16000
+    env = np.clip(np.sin(2 * np.pi * 2.5 * t), 0, None) ** 2
+    x = 0.2 * env * (np.sin(2 * np.pi * 140 * t) + 0.5 * np.sin(2 * np.pi * 1130 * t))
+    return (np.round(x * 32767) / 32767).astype(np.float32)
+
+
+def test_incremental_features_equal_the_whole_file_windows() -> None:
+    """Each featurizer part runs incrementally (service/streaming/parts.py: every feature frame computed
+    once); with the whole-file gain the streamed windows equal the whole file's, whatever the chunking."""
+    from psfa.audio.decode import normalise_loudness
+    from psfa.audio.features import get_featurizer
+    from psfa.inference.generate import audio_to_windows
+    from service.streaming.features import IncrementalWindows, stream_parts
+
+    audio = _voiced(4.0)
+    feat = get_featurizer("logmel+speechemb")
+    whole, frames = audio_to_windows(audio, feat)
+    gain_db = float(20 * np.log10(np.abs(normalise_loudness(audio)).max() / np.abs(audio).max()))
+    rng = np.random.default_rng(1)
+    for sizes in ((320,), (50, 4000), (7, 700)):
+        iw = IncrementalWindows(feat, stream_parts(feat.name), gain_db)
+        got, i = [], 0
+        while i < audio.size:
+            k = sizes[0] if len(sizes) == 1 else int(rng.integers(*sizes))
+            iw.push(audio[i:i + k])
+            i += k
+            if rng.random() < 0.5:
+                got.append(iw.step().windows)
+        iw.end()
+        got.append(iw.step().windows)
+        got = np.concatenate(got)
+        assert got.shape == whole.shape == (frames, 16, 136)
+        assert np.abs(got[..., :40] - whole[..., :40]).max() < 1e-4  # logmel
+        assert np.abs(got[..., 40:] - whole[..., 40:]).max() < 0.05  # speechemb (scale ~70)
+
+
+def test_a_session_steps_once_per_step_frames() -> None:
+    """Steps are coalesced: one featurize + decode per ``step_frames`` frames, the rest at the end."""
+    from psfa.audio.features import get_featurizer
+    from psfa.inference.pipeline import default_base_model
+    from psfa.training.checkpoint import load_checkpoint
+    from service.streaming.engine import Loaded
+    from service.streaming.features import stream_parts
+    from service.streaming.session import StreamSession, stream_precision
+
+    assert stream_precision("auto") == "fp32" and stream_precision("bf16") == "bf16"
+    ck = load_checkpoint(default_base_model())
+    feat = get_featurizer(ck.featurizer)
+    loaded = Loaded(ck, feat, stream_parts(ck.featurizer), np.zeros(32, np.float32))
+    session = StreamSession(loaded, loaded.style, 0.0, "fp32", step_frames=4)
+    audio = _voiced(2.0)
+    sizes = []
+    for i in range(0, audio.size, 320):
+        session.push(audio[i:i + 320])
+        if session.pending:
+            sizes.append(len(session.step().displacements))
+    assert sizes and set(sizes) == {4}
+    session.end()
+    while session.pending:
+        sizes.append(len(session.step().displacements))
+    assert sum(sizes) == 50 and session.done and session.steps == len(sizes)
