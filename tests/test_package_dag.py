@@ -30,6 +30,7 @@ ALLOWED: dict[str, set[str]] = {
     "stats": set(),
     "settings": set(),
     "progress": set(),
+    "streaming": set(),
     "audio": set(),
     "topology": set(),
     "data": {"audio", "topology"},
@@ -44,7 +45,7 @@ ALLOWED: dict[str, set[str]] = {
     "bench": {"audio", "data", "export", "inference", "models", "pipeline", "render", "settings", "topology",
               "tracking", "training"},
     "commands": {"audio", "bench", "data", "doctor", "export", "inference", "pipeline", "progress", "render",
-                 "settings", "topology", "tracking", "training"},
+                 "settings", "streaming", "topology", "tracking", "training"},
     "cli": {"commands"},
 }
 

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from psfa.audio.decode import load_audio
-    from service.streaming.client import StreamRefused, stream_audio
+    from psfa.streaming.client import StreamRefused, stream_audio
 
     audio = load_audio(args.audio)
     try:

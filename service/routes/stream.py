@@ -11,7 +11,7 @@ Protocol (see docs/benchmarks/streaming.md for the numbers):
 3. The server answers ``{"type": "start", "session_id", "fps": 25, "num_vertices", "dtype",
    "header_bytes", "lookahead_ms", "max_buffered_s", ...}``.
 4. Send audio as binary messages of PCM16 little-endian mono 16 kHz, of any size. The server sends one
-   binary message per frame as soon as the audio for it arrived (:mod:`service.streaming.frames`).
+   binary message per frame as soon as the audio for it arrived (:mod:`psfa.streaming.frames`).
    Audio more than ``max_buffered_s`` ahead of the frames is refused (``stream-overflow``): pace by
    the frames received.
 5. Send ``{"type": "end"}``: the server sends the remaining frames, then ``{"type": "end", "summary":
@@ -38,7 +38,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from psfa.errors import UserError
 from service.auth import SESSION_COOKIE, Principal, _key_principal, _principal, load_session
 from service.problems import Problem, problem_body
-from service.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
+from psfa.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ async def stream(ws: WebSocket) -> None:
 
 async def _serve(ws: WebSocket, engine) -> None:
     from service.routes.animations import _resolve_style
-    from service.streaming.session import StreamSession, pcm16_to_float
+    from service.streaming.session import StreamSession, pcm16_to_float, stream_precision
 
     cfg = engine.config
     principal = await run_in_threadpool(_principal_of, ws)
@@ -146,7 +146,8 @@ async def _serve(ws: WebSocket, engine) -> None:
     loaded = await loop.run_in_executor(engine.pool, engine.load, style)
     settings = ws.app.state.settings
     session = await loop.run_in_executor(engine.pool, lambda: StreamSession(
-        loaded, loaded.style, start.get("gain_db"), settings.inference_precision))
+        loaded, loaded.style, start.get("gain_db"), stream_precision(settings.inference_precision, cfg.precision),
+        cfg.step_frames))
     dtype = start.get("dtype") or cfg.default_dtype
     sid = "str_" + secrets.token_hex(8)
     await ws.send_json(_start_message(sid, style, loaded, session, dtype, cfg, bool(start.get("mesh"))))

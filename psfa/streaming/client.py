@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.streaming.frames import decode_frame
+from psfa.streaming.frames import decode_frame
 
 
 @dataclass
