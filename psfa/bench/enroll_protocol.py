@@ -14,7 +14,9 @@ the person's own style, and scores it against the tracking of the validation cli
 - own-style gain: AVD-L with the other persons' enrolled models and styles over the own one, minus 1;
 - the same audio with white noise at ``noise_snr_db`` (AVD-L change against clean).
 
-Every base runs the same persons with the same code in one process, so figures compare as ratios.
+Every base runs the same persons with the same code in one process, so figures compare as ratios; runs
+merged with ``--merge`` compare too, since the protocol is deterministic (the same run reproduces its
+figures to the last digit).
 """
 
 from __future__ import annotations
@@ -319,16 +321,30 @@ def enroll_markdown(results: dict) -> str:
                   f"(<= 0.1), own-style gain {100 * s['own_style_gain']:.1f}% (>= 3%), 10 dB "
                   f"{100 * s['noisy_avd_l_change']:+.1f}% (within 10%)."]
     if len(results["bases"]) > 1:
-        names = list(results["bases"])
-        ref, new = names[0], names[-1]
-        rows = [[p["name"]] + [p["bases"][new]["clean"][k] / max(p["bases"][ref]["clean"][k], 1e-9)
-                               for k in ("avd_l", "ratio_l", "amp_ratio")] for p in results["persons"]]
-        lines += ["", f"## `{new}` against `{ref}` (ratios, same run)", "",
-                  table(["person", "AVD-L", "static ratio", "amplitude"], rows)]
+        lines += _comparison(results)
     files = sorted({f for p in results["persons"] for f in p.get("files", {}).values()})
     lines += ["", "Files: " + ", ".join(f"`{f}`" for f in files) + " (side-by-side MP4s carry the clips' audio "
               "and are not committed)."]
     return "\n".join(lines) + "\n"
+
+
+def _comparison(results: dict) -> list[str]:
+    """Markdown: the means of every base side by side, and each person's static ratio per base with its
+    change against the first base (the reference)."""
+    names = list(results["bases"])
+    ref = names[0]
+    keys = (("ratio_l", "{:.3f}"), ("gap_corr", "{:.2f}"), ("amp_ratio", "{:.2f}"), ("closure_recall", "{:.2f}"),
+            ("false_closures", "{:.2f}"))
+    means = [[f"`{b}`"] + [fmt.format(results["by_base"][b][k]) for k, fmt in keys]
+             + [f"{100 * results['by_base'][b]['own_style_gain']:.1f}%",
+                f"{100 * results['by_base'][b]['noisy_avd_l_change']:+.1f}%"] for b in names]
+    per_person = [[p["name"]] + [f"{p['bases'][b]['clean']['ratio_l']:.3f}"
+                                 + ("" if b == ref else f" ({p['bases'][b]['clean']['avd_l'] / max(p['bases'][ref]['clean']['avd_l'], 1e-9):.3f}x)")
+                                 for b in names] for p in results["persons"]]
+    return ["", "## All bases (means over persons)", "",
+            table(["base", "ratio", "corr", "amp", "closure recall", "false closures", "own", "10 dB"], means),
+            "", f"## Static ratio per person (in brackets: AVD-L against `{ref}`)", "",
+            table(["person"] + [f"`{b}`" for b in names], per_person)]
 
 
 def _label_by_schedule(part: dict) -> dict:

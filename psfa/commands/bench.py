@@ -197,7 +197,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as exc:
             raise UserError(f"cannot read a results.json to merge: {exc}") from exc
         res = merge_results(parts)
-        res["notes"].append("merged from " + ", ".join(str(d) for d in args.merge) + " (run side by side)")
+        res["notes"].append("merged from " + ", ".join(str(d) for d in args.merge) + " (one run each)")
         write_results(out / "results.json", res)
         write_markdown(out / "report.md", enroll_markdown(res))
         sys.stdout.write(f"wrote {out / 'results.json'} and {out / 'report.md'}\n")

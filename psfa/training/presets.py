@@ -170,9 +170,10 @@ def _presets() -> dict[str, TrainConfig]:
                             decay_after=4, batch_pairs=8, augment=AugmentConfig()),
         # the subject's corpus comes first in enroll and is visited 3x as often as the replayed clips; the
         # step budget is the plan and the time cap only a safety net (docs/method.md, "Enrollment budget");
-        # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss)
+        # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss);
+        # 100 steps scored as well as 300 on other sessions, at a third of the time (quality-enroll-steps)
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
-                            batch_pairs=8, max_steps=300, max_seconds=900.0, corpus_repeats=(3,),
+                            batch_pairs=8, max_steps=100, max_seconds=900.0, corpus_repeats=(3,),
                             motion=ENROLL_MOTION),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
                             pca_frames=2000, replay_aux=False),
