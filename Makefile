@@ -8,13 +8,17 @@ SYSSTAMP := $(VENV)/.system-packages
 APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 ffmpeg chromium nodejs
 NODE_TOOLS := tools/node_modules/.installed
 
-.PHONY: up test install system-packages clean openapi
+.PHONY: up test test-fast install system-packages clean openapi
 
 up: install
 	$(PY) -m service
 
 test: install
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The inner loop: no browser, no Redis or worker processes, no real clips, nothing slow.
+test-fast: $(STAMP)
+	PSFA_SHARED_DATA=/nonexistent $(PY) -m pytest -q -m "not slow and not browser and not integration" $(PYTEST_ARGS)
 
 install: $(SYSSTAMP) $(STAMP) $(NODE_TOOLS)
 

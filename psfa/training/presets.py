@@ -91,8 +91,9 @@ class TrainConfig:
         if d.get("augment") is not None:
             aug = dict(d["augment"])
             d["augment"] = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in aug.items()})
-        if "corpus_repeats" in d:
-            d["corpus_repeats"] = tuple(d["corpus_repeats"])
+        for key in ("corpus_repeats", "frozen"):  # JSON lists back to the tuples of the dataclass
+            if key in d:
+                d[key] = tuple(d[key])
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
 
