@@ -6,6 +6,8 @@ import asyncio
 import logging
 import re
 from array import array
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from itertools import accumulate
 
@@ -317,7 +319,8 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     app = FastAPI(title="PSFA", version=psfa.__version__,
                   description="Personalized speech-driven 3D facial animation: enroll a subject from a "
                               "talking video, then animate any speech in that subject's style. "
-                              "Errors are RFC 9457 problem+json with stable `type` URIs.")
+                              "Errors are RFC 9457 problem+json with stable `type` URIs.",
+                  lifespan=_lifespan)
     app.state.settings = settings
     app.state.registry = registry
     app.state.storage = open_storage(settings.resolved_storage_url)
@@ -350,12 +353,16 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     else:
         app.include_router(dashboard_router)
 
-    @app.on_event("shutdown")
-    def _dispose() -> None:
-        if app.state.fast_animate is not None:
-            app.state.fast_animate.stop()  # animations in flight finish first
-        if getattr(app.state, "stream_engine", None) is not None:
-            app.state.stream_engine.stop()
-        registry.dispose()
-
     return app
+
+
+@asynccontextmanager
+async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """Nothing to start here (the serving process starts the fast path); at shutdown the in-process
+    animations and streams finish, then the registry's connections close."""
+    yield
+    if app.state.fast_animate is not None:
+        app.state.fast_animate.stop()  # animations in flight finish first
+    if getattr(app.state, "stream_engine", None) is not None:
+        app.state.stream_engine.stop()
+    app.state.registry.dispose()
