@@ -67,7 +67,9 @@ def test_other_requests_are_served_while_slow_bodies_wait(paced) -> None:
     for t in slow:
         t.join(20)
     assert len(out) == 5 and all(a.startswith(b"HTTP/1.1 408") for _, a in out)
-    assert len(latencies) >= 5 and max(latencies) < 1.0, latencies
+    # blocked, each request would wait for the slow bodies to be cut (~GRACE_S): a handful in the window;
+    # served alongside, hundreds (a single outlier of the shared machine is not a block)
+    assert len(latencies) >= 20 and sorted(latencies)[len(latencies) // 2] < 0.2, latencies
 
 
 def test_a_steady_body_is_not_cut(paced) -> None:
