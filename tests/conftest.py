@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,3 +36,18 @@ def artifacts_dir() -> Path:
     path = REPO / "test-artifacts"
     path.mkdir(exist_ok=True)
     return path
+
+
+def _tone_burst(onset: float, length: float = 0.1, total: float = 2.0, freq: float = 1000.0) -> np.ndarray:
+    """``(total * 16000,)`` float32 audio: silence with a 0.3-amplitude sine of ``freq`` Hz from ``onset`` s."""
+    t = np.arange(int(total * 16000)) / 16000
+    audio = np.zeros_like(t)
+    on = (t >= onset) & (t < onset + length)
+    audio[on] = 0.3 * np.sin(2 * np.pi * freq * t[on])
+    return audio.astype(np.float32)
+
+
+@pytest.fixture(scope="session")
+def tone_burst():
+    """The tone-burst maker (:func:`_tone_burst`) for feature tests."""
+    return _tone_burst

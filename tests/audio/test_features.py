@@ -11,14 +11,6 @@ from psfa.errors import UserError
 SR = 16000
 
 
-def _burst(onset: float, length: float = 0.1, total: float = 2.0, freq: float = 1000.0) -> np.ndarray:
-    t = np.arange(int(total * SR)) / SR
-    audio = np.zeros_like(t)
-    on = (t >= onset) & (t < onset + length)
-    audio[on] = 0.3 * np.sin(2 * np.pi * freq * t[on])
-    return audio.astype(np.float32)
-
-
 def _band(features: np.ndarray, freq: float = 1000.0) -> np.ndarray:
     # mel band whose centre is closest to freq (HTK mel, 40 bands 60..7600 Hz)
     mel = lambda f: 2595 * np.log10(1 + f / 700)  # noqa: E731
@@ -26,7 +18,7 @@ def _band(features: np.ndarray, freq: float = 1000.0) -> np.ndarray:
     return features[..., int(np.argmin(np.abs(centres - mel(freq))))]
 
 
-def test_logmel_shape_and_silence() -> None:
+def test_logmel_shape_and_silence(tone_burst) -> None:
     f = get_featurizer("logmel")
     assert (f.name, f.dim, f.fps) == ("logmel", 40, 50.0)
     x = f(np.zeros(SR, np.float32))
@@ -34,14 +26,14 @@ def test_logmel_shape_and_silence() -> None:
     assert np.allclose(x, f.silence[None])
     assert num_feature_frames(SR + 1) == 51
     # loudness normalisation: a quieter copy gives the same features
-    a = _burst(0.5)
+    a = tone_burst(0.5)
     assert np.allclose(f(a), f(0.1 * a), atol=1e-3)
 
 
 @pytest.mark.parametrize("onset", [0.8, 1.234])
-def test_tone_burst_lands_in_the_right_frames(onset: float) -> None:
+def test_tone_burst_lands_in_the_right_frames(onset: float, tone_burst) -> None:
     f = LogMel()
-    band = _band(f(_burst(onset)))
+    band = _band(f(tone_burst(onset)))
     centres = (np.arange(band.size) + 0.5) / 50.0
     level = 0.5 * (band.max() + f.silence[0])
     first = centres[np.argmax(band > level)]
@@ -49,10 +41,10 @@ def test_tone_burst_lands_in_the_right_frames(onset: float) -> None:
 
 
 @pytest.mark.parametrize("video_fps", [25.0, 30.0])
-def test_tone_burst_in_windows(video_fps: float) -> None:
+def test_tone_burst_in_windows(video_fps: float, tone_burst) -> None:
     f = LogMel()
     onset = 1.0
-    feats = f(_burst(onset, length=0.3))
+    feats = f(tone_burst(onset, length=0.3))
     t_video = int(round(onset * video_fps))
     win = audio_windows(feats, int(2 * video_fps), f.silence, video_fps=video_fps)
     assert win.shape == (int(2 * video_fps), 16, 40)
@@ -84,12 +76,12 @@ def test_windows_exact_at_25fps_and_padding() -> None:
     assert np.allclose(w30[..., 0][inside], p30[inside], atol=1e-5)
 
 
-def test_unknown_featurizer_and_concat() -> None:
+def test_unknown_featurizer_and_concat(tone_burst) -> None:
     with pytest.raises(UserError, match="unknown featurizer"):
         get_featurizer("deepspeech")
     f = get_featurizer("logmel+logmel")
     assert f.dim == 80 and f.silence.shape == (80,)
-    x = f(_burst(0.3, total=0.5))
+    x = f(tone_burst(0.3, total=0.5))
     assert x.shape == (25, 80)
 
 

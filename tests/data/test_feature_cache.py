@@ -9,20 +9,11 @@ from psfa.data import Clip, Corpus
 from psfa.data import features as feature_cache
 from psfa.data.features import corpus_features
 
-SR = 16000
 
 
-def _burst(onset: float, length: float = 0.1, total: float = 2.0, freq: float = 1000.0) -> np.ndarray:
-    t = np.arange(int(total * SR)) / SR
-    audio = np.zeros_like(t)
-    on = (t >= onset) & (t < onset + length)
-    audio[on] = 0.3 * np.sin(2 * np.pi * freq * t[on])
-    return audio.astype(np.float32)
-
-
-def test_corpus_features_cache(tmp_path) -> None:
+def test_corpus_features_cache(tmp_path, tone_burst) -> None:
     c = Corpus.create(tmp_path / "c", "toy")
-    c.add(Clip(subject="s", sentence="a", transcript="", audio=_burst(0.2, total=1.0),
+    c.add(Clip(subject="s", sentence="a", transcript="", audio=tone_burst(0.2, total=1.0),
                displacements=np.zeros((25, 2, 3)), topology="toy"))
     f = LogMel()
     x = corpus_features(c, "s__a", f)
@@ -35,9 +26,9 @@ def test_corpus_features_cache(tmp_path) -> None:
     assert not np.array_equal(y, x + 1) and y.shape == x.shape
 
 
-def test_corpus_features_on_a_read_only_corpus(tmp_path, monkeypatch) -> None:
+def test_corpus_features_on_a_read_only_corpus(tmp_path, monkeypatch, tone_burst) -> None:
     c = Corpus.create(tmp_path / "ro", "toy")
-    c.add(Clip(subject="s", sentence="a", transcript="", audio=_burst(0.2, total=1.0),
+    c.add(Clip(subject="s", sentence="a", transcript="", audio=tone_burst(0.2, total=1.0),
                displacements=np.zeros((25, 2, 3)), topology="toy"))
 
     def refuse(path, data):

@@ -4,11 +4,10 @@ route, ETag / If-None-Match with 304, and every refusal (401, 403, 404) stays th
 from __future__ import annotations
 
 import datetime as dt
-import uuid
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, text, update
+from sqlalchemy import update
 
 from service import poll
 from service.app import create_app
@@ -146,30 +145,16 @@ def _reader_equals_core(reg: Registry, ids: dict[str, str]) -> None:
 
 
 def test_raw_reader_on_postgresql() -> None:
-    url = "postgresql://postgres@127.0.0.1:5432/test"
-    try:
-        from service.registry.db import normalise_url
+    from svc_procs import postgres_schema
 
-        admin = create_engine(normalise_url(url), isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 2})
-        with admin.connect() as c:
-            c.execute(text("SELECT 1"))
-    except Exception as e:  # noqa: BLE001
-        pytest.skip(f"PostgreSQL not reachable at {url}: {type(e).__name__}")
-    schema = f"psfa_test_{uuid.uuid4().hex[:8]}"
-    with admin.connect() as c:
-        c.execute(text(f"CREATE SCHEMA {schema}"))
-    try:
-        reg = Registry(f"{url}?options=-csearch_path%3D{schema}")
+    from service.auth import create_tenant
+
+    with postgres_schema("psfa_test") as url:
+        reg = Registry(url)
         reg.upgrade()
-        from service.auth import create_tenant
-
         create_tenant(reg, "A", "ten_a")
         _reader_equals_core(reg, _jobs(reg))
         reg.dispose()
-    finally:
-        with admin.connect() as c:
-            c.execute(text(f"DROP SCHEMA {schema} CASCADE"))
-        admin.dispose()
 
 
 def test_not_modified_reads_if_none_match_as_rfc_9110() -> None:
