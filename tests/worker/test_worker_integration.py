@@ -7,6 +7,7 @@ running job, and SIGKILL the worker in the middle of training.
 from __future__ import annotations
 
 import io
+import json
 import time
 
 import av
@@ -40,8 +41,6 @@ def _enroll(stack, video, name="ted"):
 
 @pytest.fixture(scope="module")
 def enrolled(stack, shared_data, artifacts_dir):
-    import json
-
     created = _enroll(stack, shared_data / "videos" / "v_tedlieu_01.mp4")
     job, seen = _wait(stack, created["job"]["id"], timeout=400)
     logs = stack.api.client.get(job["urls"]["logs"], headers=stack.api.h()).json()
@@ -94,6 +93,42 @@ def test_animate_audio_to_npz_and_mp4(stack, enrolled, shared_data) -> None:
     assert abs(frames - expected) <= 1
     part = stack.api.client.get(job["urls"]["artifacts"]["mp4"], headers=stack.api.h(Range="bytes=0-99"))
     assert part.status_code == 206 and len(part.content) == 100
+
+
+def test_animate_to_arkit_weights_through_the_worker(stack, enrolled, shared_data, tmp_path) -> None:
+    """outputs=arkit through Redis and the Celery worker: the JSON weights, the Live Link Face CSV and
+    the GLB with ARKit-named morph targets, all of the NPZ's frames, and the weights those the solver
+    gives for the NPZ's animation (what a client re-solving the mesh output would get)."""
+    from psfa.export.animation import Animation
+    from psfa.export.arkit import ARKIT_NAMES, solve_animation
+
+    created, _, _ = enrolled
+    with open(shared_data / "audio" / "a_en_ljspeech_LJ001-0001.wav", "rb") as f:
+        r = stack.api.client.post("/v1/animations", headers=stack.api.h(Prefer="wait=120"),
+                                  data={"subject_id": created["subject"]["id"], "outputs": "npz,arkit"},
+                                  files={"audio": ("speech.wav", f)})
+    assert r.status_code in (200, 202), r.text
+    job, _ = _wait(stack, r.json()["id"])
+    assert job["status"] == "succeeded", (job["error"], stack.worker_log())
+    urls = job["urls"]["artifacts"]
+    assert {"npz", "arkit", "arkit-csv", "arkit-glb"} <= set(urls), urls
+
+    def get(key: str) -> bytes:
+        resp = stack.api.client.get(urls[key], headers=stack.api.h())
+        assert resp.status_code == 200, resp.text
+        return resp.content
+
+    (tmp_path / "a.npz").write_bytes(get("npz"))
+    anim = Animation.load_npz(tmp_path / "a.npz")
+    doc = json.loads(get("arkit"))
+    weights = np.asarray(doc["weights"], np.float32)
+    assert doc["names"] == list(ARKIT_NAMES) and doc["fps"] == job["output"]["fps"] == anim.fps
+    assert weights.shape == (anim.num_frames, 52) and weights.min() >= 0.0 and weights.max() <= 1.0
+    np.testing.assert_allclose(weights, solve_animation(anim).weights, atol=1e-4)
+    csv_lines = get("arkit-csv").decode().splitlines()
+    assert csv_lines[0].startswith("Timecode,BlendShapeCount,") and len(csv_lines) == anim.num_frames + 1
+    glb = get("arkit-glb")
+    assert glb[:4] == b"glTF" and b'"jawOpen"' in glb and b'"mouthClose"' in glb
 
 
 def test_cached_animate_equals_the_pipeline(stack, enrolled, shared_data) -> None:

@@ -1,0 +1,195 @@
+"""Where a training step's time goes: the torch profiler over joint two-pass steps of each preset.
+
+``run(out_dir, quick)`` (the ``train_profile`` suite of ``psfa bench speed``, or
+``python -m psfa.bench.train_profile OUT``) builds each preset's network from scratch on a small
+synthetic corpus, times ``steps`` unprofiled steps (windows/s, median), then profiles ``steps`` more and
+sums the operators' self CPU time into categories (matmuls, the spiral gathers, dropout, element-wise
+ops, ...). Writes ``train_profile.json`` and ``train_profile.md``.
+
+The categories are by operator name (forward and backward alike: ``MmBackward0`` runs ``aten::mm``),
+so they answer "what kind of work" rather than "which layer".
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import statistics
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+from psfa.audio.features import get_featurizer
+from psfa.bench.machine import describe, markdown_header
+from psfa.bench.report import table, write_markdown, write_results
+from psfa.data.corpus import Corpus
+from psfa.data.synth import make_corpus
+from psfa.topology import get_topology
+from psfa.training.loop import initial_model, make_sampler
+from psfa.training.presets import BASE_FEATURE_DIM, BASE_FEATURIZER, get_preset
+from psfa.training.step import train_step
+
+log = logging.getLogger(__name__)
+
+#: Operator-name fragments per category, first match wins (names as the profiler reports them).
+CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("optimizer (Adam)", ("_foreach_", "adam", "optimizer.")),
+    ("matmul / conv", ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul",
+                       "convolution", "aten::linear", "mkldnn", "aten::_nnpack")),
+    ("spiral / index gather", ("aten::index", "aten::gather", "aten::scatter", "aten::embedding",
+                               "aten::take", "aten::index_select", "aten::index_add", "aten::index_put")),
+    ("dropout", ("dropout", "bernoulli")),
+    ("normalisation", ("norm",)),
+    ("copies / layout", ("aten::copy_", "aten::clone", "aten::contiguous", "aten::cat", "aten::stack",
+                         "aten::to", "aten::_to_copy", "aten::empty", "aten::zeros", "aten::fill_",
+                         "aten::zero_", "aten::permute", "aten::transpose", "aten::reshape", "aten::view",
+                         "aten::expand", "aten::narrow", "aten::slice", "aten::select", "aten::unsqueeze",
+                         "aten::squeeze", "aten::as_strided", "aten::t", "aten::flip", "aten::pad",
+                         "aten::constant_pad", "aten::new_", "aten::resize_", "aten::split", "aten::unbind")),
+    ("reductions", ("aten::sum", "aten::mean", "aten::var", "aten::std", "aten::max", "aten::min",
+                    "aten::amax", "aten::norm", "aten::linalg_vector_norm", "aten::cumsum")),
+    ("element-wise", ("aten::add", "aten::sub", "aten::mul", "aten::div", "aten::relu", "aten::gelu",
+                      "aten::tanh", "aten::sigmoid", "aten::pow", "aten::sqrt", "aten::rsqrt", "aten::exp",
+                      "aten::log", "aten::abs", "aten::neg", "aten::elu", "aten::leaky_relu", "aten::silu",
+                      "aten::where", "aten::clamp", "aten::threshold", "aten::softmax", "aten::_softmax",
+                      "aten::mse", "aten::square", "aten::maximum", "aten::minimum", "aten::lerp",
+                      "aten::addcmul", "aten::addcdiv", "aten::sign", "aten::gt", "aten::lt", "aten::ge",
+                      "aten::le", "aten::eq", "aten::ne", "aten::rsub", "aten::reciprocal", "aten::erf",
+                      "aten::hardtanh", "aten::masked_fill", "aten::smooth_l1", "aten::l1", "aten::sgn")),
+)
+
+
+@dataclass(frozen=True)
+class ProfileConfig:
+    """What to profile: presets, steps per phase, threads."""
+
+    presets: tuple[str, ...] = ("paper", "base", "fast")
+    steps: int = 8
+    threads: int | None = None
+    """torch threads (``None``: leave torch's setting)."""
+    top: int = 12
+    """Operators listed per preset."""
+
+
+def category(op_name: str) -> str:
+    """The category of a profiler operator name (``other`` when none matches)."""
+    low = op_name.lower()
+    for name, fragments in CATEGORIES:
+        if any(f.lower() in low for f in fragments):
+            return name
+    return "other"
+
+
+def _setup(corpus_dir: Path, preset: str):
+    corpus = Corpus(corpus_dir)
+    topo = get_topology(corpus.topology)
+    cfg = replace(get_preset(preset), init="scratch", frozen=())
+    if cfg.model.audio.feature_dim == BASE_FEATURE_DIM:  # `fast` fine-tunes the base: its features
+        cfg = replace(cfg, featurizer=BASE_FEATURIZER)
+    sampler = make_sampler([corpus], get_featurizer(cfg.featurizer), cfg, None)
+    model, cfg = initial_model(cfg, [corpus], topo, len(sampler.subjects), None, None)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    return model, cfg, opt, torch.as_tensor(topo.lip_pairs), sampler
+
+
+def _batches(sampler):
+    while True:
+        yield from sampler
+
+
+def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int) -> dict:
+    """Windows/s of ``steps`` unprofiled steps and the profile of ``steps`` more, for one preset."""
+    model, cfg, opt, lips, sampler = _setup(corpus_dir, preset)
+    batches = _batches(sampler)
+    train_step(model, next(batches), cfg, opt, lips)  # warm-up
+    rates, windows = [], 0
+    for _ in range(steps):
+        batch = next(batches)
+        t0 = time.perf_counter()
+        train_step(model, batch, cfg, opt, lips)
+        windows = 2 * batch.motion_i.shape[0]
+        rates.append(windows / (time.perf_counter() - t0))
+    profiled = [next(batches) for _ in range(steps)]
+    t0 = time.perf_counter()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for batch in profiled:
+            train_step(model, batch, cfg, opt, lips)
+    wall = time.perf_counter() - t0
+    ops = [(e.key, e.self_cpu_time_total / 1e3 / steps, e.count // steps) for e in prof.key_averages()]
+    total = sum(ms for _, ms, _ in ops) or 1e-9
+    by_cat: dict[str, float] = {}
+    for name, ms, _ in ops:
+        by_cat[category(name)] = by_cat.get(category(name), 0.0) + ms
+    ops.sort(key=lambda o: -o[1])
+    return {
+        "windows_per_step": windows, "window_frames": cfg.window + cfg.history,
+        "windows_per_second_median": round(statistics.median(rates), 2),
+        "profiled_ms_per_step": round(wall * 1e3 / steps, 1), "self_ms_per_step": round(total, 1),
+        "ops_per_step": sum(c for _, _, c in ops),
+        "categories": {k: {"ms": round(v, 2), "share": round(v / total, 4)}
+                       for k, v in sorted(by_cat.items(), key=lambda kv: -kv[1])},
+        "top_ops": [{"op": n, "ms": round(ms, 2), "share": round(ms / total, 4), "calls": c,
+                     "category": category(n)} for n, ms, c in ops[:top]],
+    }
+
+
+def run(out_dir: Path, quick: bool, config: ProfileConfig | None = None, work: Path | None = None) -> dict:
+    """Profile each preset's training step; ``quick`` profiles 2 steps of ``fast`` only (CI)."""
+    cfg = config or (ProfileConfig(presets=("fast",), steps=2) if quick else ProfileConfig())
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    work = Path(work) if work else out_dir / ".profile-work"
+    cdir = work / "corpus"
+    if not (cdir / "index.json").is_file():
+        make_corpus(cdir, subjects=3, sentences=6, seed=0)
+    results: dict = {"machine": describe(), "steps": cfg.steps, "presets": {}}
+    for preset in cfg.presets:
+        log.info("profiling %s", preset)
+        results["presets"][preset] = profile_preset(cdir, preset, cfg.steps, cfg.top)
+    results["load_average_after"] = round(__import__("os").getloadavg()[0], 2)
+    write_results(out_dir / "train_profile.json", results)
+    write_markdown(out_dir / "train_profile.md", report(results))
+    return results
+
+
+def report(results: dict) -> str:
+    """The markdown tables: categories side by side per preset, then each preset's top operators."""
+    presets = results["presets"]
+    cats = sorted({c for p in presets.values() for c in p["categories"]},
+                  key=lambda c: -max(p["categories"].get(c, {}).get("share", 0.0) for p in presets.values()))
+    head = ["", *presets]
+    rows = [["windows/s (median, unprofiled)", *[p["windows_per_second_median"] for p in presets.values()]],
+            ["ms per step (profiled)", *[p["profiled_ms_per_step"] for p in presets.values()]],
+            ["operator calls per step", *[p["ops_per_step"] for p in presets.values()]]]
+    rows += [[c, *[f"{100 * p['categories'].get(c, {}).get('share', 0.0):.1f}%" for p in presets.values()]]
+             for c in cats]
+    lines = ["# Training step profile", "", markdown_header(results["machine"]), "",
+             f"{results['steps']} steps per preset after one warm-up step, 16-window batches of a synthetic "
+             "corpus; shares are of the operators' summed self CPU time.", "", table(head, rows)]
+    for name, p in presets.items():
+        lines += ["", f"## `{name}`: top operators", "",
+                  table(["operator", "category", "ms/step", "share", "calls/step"],
+                        [[o["op"], o["category"], o["ms"], f"{100 * o['share']:.1f}%", o["calls"]]
+                         for o in p["top_ops"]])]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--presets", default="paper,base,fast")
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=None)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    run(args.out, False, ProfileConfig(presets=tuple(args.presets.split(",")), steps=args.steps,
+                                       threads=args.threads))
+
+
+if __name__ == "__main__":
+    main()
