@@ -122,7 +122,7 @@ class Settings(BaseSettings):
     than two on the busy 2-core project machine (oversubscribed cores) and about as fast when quiet."""
 
     @model_validator(mode="after")
-    def _check(self) -> "Settings":
+    def _check(self) -> Settings:
         if self.enroll_min_seconds >= self.enroll_max_seconds:
             raise ValueError("enroll_min_seconds must be below enroll_max_seconds")
         if self.env is not Environment.development:  # test and production: no development secrets

@@ -139,7 +139,7 @@ def _limited(receive: Receive, limit: int, detail: str, pace: BodyPace) -> Recei
             timeout = min(timeout, max(0.01, start + pace.grace_s + count / pace.min_rate - now))
         try:
             message = await asyncio.wait_for(receive(), timeout)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             refused = BodyTooSlow(f"{pace.describe()} ({count} bytes in {loop.time() - start:.1f} s)")
             raise refused from None
         if message["type"] == "http.request":

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 from fastapi import Depends, Request, Response
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
-from starlette.concurrency import run_in_threadpool
 from itsdangerous import BadSignature, URLSafeTimedSerializer
 from sqlalchemy import delete, select
+from starlette.concurrency import run_in_threadpool
 
 from psfa.settings import Environment, Settings
 from service.problems import Problem

@@ -363,7 +363,7 @@ def run(out_dir: Path, quick: bool = False, baseline: Path | None = None, baseli
         for svc in services:
             try:
                 svc.stop()
-            except Exception:  # noqa: BLE001 - stop the others too
+            except Exception:  # stop the others too
                 log.warning("could not stop %s", svc.name, exc_info=True)
         for svc in services:
             if (svc.work / "service.log").is_file():

@@ -156,8 +156,8 @@ def profile(work: Path, repeats: int = 20) -> dict:
     from psfa.pipeline import animate_loaded, default_base_model
     from psfa.training.checkpoint import load_checkpoint
     from service.media import check_audio
-    from worker.celery_app import EMBEDDED_POLL_S
     from service.registry import jobs as jobstate
+    from worker.celery_app import EMBEDDED_POLL_S
 
     storage = app.state.storage
     a["upload: probe (check_audio)"] = _median(lambda: check_audio(wav, 600), repeats)

@@ -5,8 +5,8 @@ wake-up and a callback into the event loop) that costs more than the attribute r
 
 from __future__ import annotations
 
-from fastapi import Request
 from celery import Celery
+from fastapi import Request
 
 from psfa.settings import Settings
 from service.registry.db import Registry

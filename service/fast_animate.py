@@ -115,7 +115,7 @@ class FastAnimator:
                 self._free.release()
                 self.fell_back += 1
                 return None
-            except Exception:  # noqa: BLE001 - e.g. the database busy: the queue path takes the job as usual
+            except Exception:  # e.g. the database busy: the queue path takes the job as usual
                 log.warning("fast path: could not claim %s; publishing instead", job.id, exc_info=True)
                 self._free.release()
                 self.fell_back += 1
@@ -131,7 +131,7 @@ class FastAnimator:
             outcome = run_claimed(self.celery, self.ctx, run, run_animate)
             self.ran += 1
             return outcome
-        except Exception:  # noqa: BLE001 - after the job's state was written (e.g. the webhook's publish)
+        except Exception:  # after the job's state was written (e.g. the webhook's publish)
             log.exception("fast path: job %s ended with an error after its state was written", run.job_id)
             return "error"
         finally:

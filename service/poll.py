@@ -233,7 +233,7 @@ class PollFastPath:
             if lines is None:
                 return 304, [(b"etag", tag.encode())], b""
             body = envelope_json(row, lines)
-        except Exception:  # noqa: BLE001 - the route answers the same request with the proper problem
+        except Exception:  # the route answers the same request with the proper problem
             log.debug("poll fast path failed for %s; the route answers", job_id, exc_info=True)
             return None
         return 200, [(b"content-length", str(len(body)).encode()), (b"content-type", b"application/json"),

@@ -175,7 +175,7 @@ class Traffic:
         for kwargs in inputs:
             def one() -> None:
                 with httpx.Client(timeout=120) as client:
-                    self.run_job(client, random.Random(), **kwargs)
+                    self.run_job(client, random.Random(), **kwargs)  # noqa: B023 - the threads are joined within this iteration
 
             threads = [threading.Thread(target=one) for _ in range(max(2, self.cfg.clients))]
             for th in threads:
@@ -244,7 +244,7 @@ class Traffic:
                     ids = list(self.rec.jobs)
                 if ids and rng.random() < 0.7:
                     job_id = rng.choice(ids)
-                    self.rec.call("get_job", lambda: client.get(f"{self.url}/v1/jobs/{job_id}", headers=self.headers))
+                    self.rec.call("get_job", lambda: client.get(f"{self.url}/v1/jobs/{job_id}", headers=self.headers))  # noqa: B023 - called within this iteration
                 elif rng.random() < 0.8:
                     self.rec.call("list_jobs", lambda: client.get(f"{self.url}/v1/jobs?limit=20", headers=self.headers))
                 else:

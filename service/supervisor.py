@@ -192,7 +192,7 @@ class WorkerSupervisor:
             backoff = next_backoff(backoff, uptime, self.backoff_min_s, self.backoff_max_s, self.stable_after_s)
             restarts = self.status()["restarts"] + 1
             self._set(state="restarting", pid=None, last_exit_code=code, backoff_s=backoff,
-                      last_exit_at=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+                      last_exit_at=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
             log.warning("the embedded worker (pid %s) exited with code %s after %.1f s; restart %d in %.1f s",
                         proc.pid if proc is not None else "-", code, uptime, restarts, backoff)
             if self._stop.wait(backoff):
@@ -224,5 +224,5 @@ class WorkerSupervisor:
             return
         try:
             self.on_exit(pid)
-        except Exception:  # noqa: BLE001 - recovery is best effort; the leases expire on their own anyway
+        except Exception:  # recovery is best effort; the leases expire on their own anyway
             log.warning("after-exit hook for worker pid %d failed", pid, exc_info=True)

@@ -178,7 +178,7 @@ DEFERRED = {("psfa/export/__init__.py", "psfa.export.arkit")}  # scipy's optimis
 
 def test_first_party_imports_at_the_top() -> None:
     late = []
-    for module, path in _modules(ROOT).items():
+    for path in _modules(ROOT).values():
         rel = path.relative_to(ROOT).as_posix()
         if any(rel.startswith(prefix) for prefix in DEFERRED_FILES):
             continue

@@ -22,7 +22,6 @@ EXPORT = (40.0, 100.0)
 
 def run_animate(run: JobRun) -> None:
     from psfa.audio.decode import load_audio
-
     from worker import inference as cached
 
     ctx, job = run.ctx, run.job

@@ -61,10 +61,9 @@ def create_celery_app(settings: Settings | None = None, register: bool = True) -
         app.conf.broker_transport = TRANSPORT
     app.psfa_settings = settings  # read by the tasks and the heartbeat step
     if register:
+        from worker import warm
         from worker.heartbeat import HeartbeatStep
         from worker.tasks import register_tasks
-
-        from worker import warm
 
         register_tasks(app)
         app.steps["worker"].add(HeartbeatStep)

@@ -58,9 +58,9 @@ class WorkerContext:
     registry: Registry
     storage: Storage
     checkpoints: dict[str, Path] = field(default_factory=dict)
-    models: "OrderedDict[str, Any]" = field(default_factory=OrderedDict)
+    models: OrderedDict[str, Any] = field(default_factory=OrderedDict)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    warm: "WarmState" = field(default_factory=lambda: WarmState())
+    warm: WarmState = field(default_factory=lambda: WarmState())
     """Whether the models were loaded at start (worker/warm.py)."""
 
     @property

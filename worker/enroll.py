@@ -134,7 +134,6 @@ def _preview(run: JobRun, sv_id: str, result) -> str:
     """Render the new style saying the reference sentence; store it as the subject's artifact."""
     from psfa import pipeline
     from psfa.render import render_mp4
-
     from worker.tts import REFERENCE_SENTENCE, synthesize
 
     ctx, job = run.ctx, run.job

@@ -81,7 +81,7 @@ class HeartbeatStep(bootsteps.StartStopStep):
                     if lost:
                         log.warning("requeued jobs of lost workers or published missing messages: %s",
                                     ", ".join(lost))
-                except Exception:  # noqa: BLE001 - keep beating through database hiccups
+                except Exception:  # keep beating through database hiccups
                     log.warning("heartbeat failed", exc_info=True)
                 if self._stop.wait(settings.worker_heartbeat_s):
                     return
@@ -97,6 +97,6 @@ class HeartbeatStep(bootsteps.StartStopStep):
             try:
                 with self.registry.session() as s:
                     s.execute(delete(WorkerHeartbeat).where(WorkerHeartbeat.hostname == worker.hostname))
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.warning("could not remove heartbeat row", exc_info=True)
             self.registry.dispose()

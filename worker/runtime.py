@@ -11,8 +11,8 @@ import logging
 import shutil
 import threading
 import time
-from contextlib import contextmanager
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from service.registry import jobs as jobstate
@@ -59,7 +59,7 @@ class JobRun:
             try:
                 if jobstate.renew(self.ctx.registry, self.job_id, self.worker, self.lease_s):
                     self._cancel.set()
-            except Exception:  # noqa: BLE001 - a database hiccup must not kill the job; retry next tick
+            except Exception:  # a database hiccup must not kill the job; retry next tick
                 log.warning("lease renewal of %s failed", self.job_id, exc_info=True)
 
     def close(self) -> None:
@@ -78,7 +78,7 @@ class JobRun:
             with self.ctx.registry.session() as s:
                 s.execute(update(WorkerHeartbeat).where(WorkerHeartbeat.hostname == self.worker.rsplit(":", 1)[0])
                           .values(current_job_id=job_id))
-        except Exception:  # noqa: BLE001 - cosmetic; never fail a job for it
+        except Exception:  # cosmetic; never fail a job for it
             log.debug("could not update the heartbeat row", exc_info=True)
 
     # progress / cancellation ------------------------------------------------------------------

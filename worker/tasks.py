@@ -61,7 +61,7 @@ def run_claimed(app: Celery, ctx, run: JobRun, body) -> str:
     except StorageUnavailable as e:  # an outage, not a bug: the same problem type the API answers
         run.log(f"storage-unavailable: {e}", "error")
         run.fail(problem_body("storage-unavailable", f"{e}; retry the job when the store is writable again"))
-    except Exception as e:  # noqa: BLE001 - any other failure ends the job with a clear error
+    except Exception as e:  # any other failure ends the job with a clear error
         log.exception("job %s failed", job_id)
         run.log(f"internal error: {type(e).__name__}: {e}", "error")
         run.fail(problem_body("internal-error", f"{type(e).__name__}: {str(e)[:500]}"))

@@ -50,7 +50,6 @@ def warm_up(ctx: WorkerContext) -> dict[str, Any]:
     from psfa.audio.features import get_featurizer
     from psfa.pipeline import animate_loaded, default_base_model
     from psfa.training.checkpoint import read_meta
-
     from worker import inference as cached
 
     t0 = time.perf_counter()
@@ -65,13 +64,13 @@ def warm_up(ctx: WorkerContext) -> dict[str, Any]:
         audio = _prime_audio(ctx)
         for style in current_styles(ctx, ctx.settings.warm_styles):
             ck = cached.load(ctx, ctx.checkpoint_dir(style.id, style.checkpoint_key))
-            feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
+            feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))  # noqa: B023 - called within this iteration
             loaded.append(style.id)
             with cached.inference_threads(ctx):
                 anim = animate_loaded(audio, ck, feat, style.code, precision=ctx.settings.inference_precision)
             if not (_prime_dir(ctx) / "prime.npz").exists():  # the exporter's first write
                 anim.save_npz(_prime_dir(ctx) / "prime.npz")
-    except Exception as e:  # noqa: BLE001 - a cold process still works; it loads on the first request
+    except Exception as e:  # a cold process still works; it loads on the first request
         log.warning("warm-up failed after %s: %s", loaded, e, exc_info=True)
         return {"warm": False, "models": loaded, "seconds": round(time.perf_counter() - t0, 2),
                 "error": f"{type(e).__name__}: {str(e)[:200]}"}
@@ -134,7 +133,7 @@ def report(ctx: WorkerContext, node: str, info: dict[str, Any], tries: int = 30)
                 if row is not None:
                     row.state = {**(row.state or {}), pid: info}
                     return True
-        except Exception:  # noqa: BLE001 - cosmetic; try again
+        except Exception:  # cosmetic; try again
             log.debug("could not record the warm state", exc_info=True)
         time.sleep(1.0)
     return False

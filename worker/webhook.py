@@ -19,8 +19,16 @@ from sqlalchemy import select
 from service.registry.ids import new_id
 from service.registry.models import TERMINAL, Job, WebhookDelivery, utcnow
 from service.routes.common import render_job
-from service.webhooks import (ID_HEADER, SIGNATURE_HEADER, WebhookAddressError, checked_addresses, payload, pin,
-                              sign, tenant_secret)
+from service.webhooks import (
+    ID_HEADER,
+    SIGNATURE_HEADER,
+    WebhookAddressError,
+    checked_addresses,
+    payload,
+    pin,
+    sign,
+    tenant_secret,
+)
 from worker.context import WorkerContext
 
 log = logging.getLogger(__name__)

@@ -70,7 +70,7 @@ class ArkitBenchConfig:
     bilabial: bool = True
 
     @classmethod
-    def quick(cls) -> "ArkitBenchConfig":
+    def quick(cls) -> ArkitBenchConfig:
         return cls(frames=500, repeats=3, round_trip_frames=200, seeds=(0,), clips=DEFAULT_CLIPS[:1], bilabial=False)
 
 

@@ -7,7 +7,7 @@ development machine); ``quick`` is the CI size (under 5 minutes); ``tiny`` only 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 
 from psfa.errors import UserError
 

@@ -24,9 +24,9 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -276,7 +276,7 @@ def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarra
         path = out_dir / f"enroll_{person.subject_id}_{last}_side_by_side.mp4"
         render_mp4(anim, path, mode="side_by_side", size=cfg.render_size, ground_truth=rec.displacements[:k])
         files["video"] = path.name
-    except Exception as exc:  # rendering needs EGL; the numbers do not
+    except Exception as exc:  # noqa: BLE001 - rendering needs EGL; the numbers do not
         log.warning("side-by-side video not rendered: %s", exc)
     return files
 

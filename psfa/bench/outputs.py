@@ -54,7 +54,7 @@ def _cpu_seconds() -> float:
     return t.user + t.system + t.children_user + t.children_system
 
 
-def _measure(fn, repeats: int) -> tuple[float, float]:  # noqa: ANN001
+def _measure(fn, repeats: int) -> tuple[float, float]:
     """Median wall seconds and median CPU seconds (all cores, incl. ffmpeg) of ``fn()``."""
     walls, cpus = [], []
     for _ in range(repeats):
@@ -65,11 +65,11 @@ def _measure(fn, repeats: int) -> tuple[float, float]:  # noqa: ANN001
     return statistics.median(walls), statistics.median(cpus)
 
 
-def _median_time(fn, repeats: int) -> float:  # noqa: ANN001
+def _median_time(fn, repeats: int) -> float:
     return _measure(fn, repeats)[0]
 
 
-def _pyrender_rebuild_fps(anim, frames: int) -> float:  # noqa: ANN001
+def _pyrender_rebuild_fps(anim, frames: int) -> float:
     """Baseline: pyrender's own forward pass with a new ``pyrender.Mesh`` per frame (read colour + depth)."""
     select_egl()
     import pyrender
@@ -108,7 +108,7 @@ def run(out_dir: Path, quick: bool = False) -> dict:
     speed: dict = {}
     for mode in ("shaded", "wireframe", "side_by_side"):
         gt = anim.displacements * 0.8 if mode == "side_by_side" else None
-        dt, cpu = _measure(lambda: render_mp4(anim, out_dir / f"{mode}.mp4", mode=mode, size=512, ground_truth=gt),
+        dt, cpu = _measure(lambda: render_mp4(anim, out_dir / f"{mode}.mp4", mode=mode, size=512, ground_truth=gt),  # noqa: B023 - called within this iteration
                            repeats)
         speed[f"render_encode_{mode}_fps"] = round(t_frames / dt, 1)
         speed[f"render_encode_{mode}_cpu_ms_per_frame"] = round(1000 * cpu / t_frames, 1)
@@ -136,7 +136,7 @@ def run(out_dir: Path, quick: bool = False) -> dict:
                 w.write(f)
 
     speed["encode_only_fps"] = round(t_frames / _median_time(encode_only, repeats), 1)
-    del last
+    last.clear()
     speed["pyrender_rebuild_per_frame_fps"] = round(_pyrender_rebuild_fps(anim, min(t_frames, 100)), 1)
     result["render"] = speed
 
@@ -146,7 +146,7 @@ def run(out_dir: Path, quick: bool = False) -> dict:
     times: dict = {}
     for fmt, name in (("npz", "anim.npz"), ("obj", "anim_obj.zip"), ("ply", "anim_ply.zip"), ("glb", "anim.glb")):
         paths: list[Path] = []
-        dt = _median_time(lambda: paths.__setitem__(slice(None), write(anim, fmt, out_dir / name)), repeats + 2)
+        dt = _median_time(lambda: paths.__setitem__(slice(None), write(anim, fmt, out_dir / name)), repeats + 2)  # noqa: B023 - called within this iteration
         times[f"{fmt}_s"] = round(dt, 4)
         sizes[fmt] = paths[0].stat().st_size
         if fmt == "glb" and len(paths) > 1:

@@ -89,7 +89,7 @@ def style_pca(codes: np.ndarray, labels: list[str], path: Path, title: str,
     subjects = sorted(set(labels) | set(ref_names))
     cmap = plt.get_cmap("tab10" if len(subjects) <= 10 else "tab20")
     for k, s in enumerate(subjects):
-        idx = [i for i, l in enumerate(labels) if l == s]
+        idx = [i for i, lab in enumerate(labels) if lab == s]
         if idx:
             xy = proj(np.asarray(codes)[idx])
             ax.scatter(xy[:, 0], xy[:, 1], color=cmap(k % cmap.N), s=22, label=s)

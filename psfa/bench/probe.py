@@ -122,8 +122,10 @@ def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
 
 def run_probe(corpora: list[Corpus], cfg: ProbeConfig = ProbeConfig(), train_only: list[Corpus] = ()) -> dict:
     """Probe every featurizer of ``cfg``; ``train_only`` corpora join every training fold only."""
-    describe = lambda c, role: {"path": str(c.root), "role": role, "clips": len(c), "subjects": len(c.subjects),
-                                "minutes": round(c.minutes, 2)}
+    def describe(c: Corpus, role: str) -> dict:
+        return {"path": str(c.root), "role": role, "clips": len(c), "subjects": len(c.subjects),
+                "minutes": round(c.minutes, 2)}
+
     results = {"config": asdict(cfg), "corpora": [describe(c, "folds") for c in corpora] +
                [describe(c, "train only") for c in train_only], "featurizers": {}}
     for name in cfg.featurizers:

@@ -14,9 +14,9 @@ import logging
 import re
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -56,7 +56,7 @@ class Source:
     end_s: float | None = None
 
     @classmethod
-    def parse(cls, text: str) -> "Source":
+    def parse(cls, text: str) -> Source:
         m = _RANGE.match(text)
         if m:
             a, b = float(m["a"]), float(m["b"])
@@ -321,7 +321,7 @@ def _side_by_side(variants: dict, val_recs: list, topology, cfg: RealQualityConf
                      sample_rate=rec.sample_rate)
     try:
         render_mp4(anim, path, mode="side_by_side", size=cfg.render_size, ground_truth=rec.displacements[:n])
-    except Exception as exc:  # rendering needs EGL; the numbers do not
+    except Exception as exc:  # noqa: BLE001 - rendering needs EGL; the numbers do not
         log.warning("side-by-side video not rendered: %s", exc)
         return None
     return path.name

@@ -15,9 +15,9 @@ import os
 import shutil
 import time
 import traceback
+from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Callable
 
 from psfa.bench import plots
 from psfa.bench.config import SpeedConfig
@@ -55,7 +55,7 @@ def run_topic(topic: str, out_dir: Path, quick: bool) -> dict:
     t0 = time.perf_counter()
     try:
         figures = module.run(out_dir, quick, **kwargs)
-    except Exception as exc:  # a broken suite must not hide the others' figures
+    except Exception as exc:  # noqa: BLE001 - a broken suite must not hide the others' figures
         log.warning("speed suite %s failed: %s", topic, exc)
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
                 "traceback": traceback.format_exc(limit=4), "seconds": round(time.perf_counter() - t0, 1)}

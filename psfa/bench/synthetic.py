@@ -14,9 +14,9 @@ from __future__ import annotations
 import logging
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -131,7 +131,7 @@ def evaluate_variant(variant: TrainedVariant, split: SyntheticSplit, topology) -
             nearer.append(e_t.avd_l < e_s.avd_l)
     # style identification by nearest code
     codes, labels = [], []
-    for cid, clip in clips.items():
+    for clip in clips.values():
         code = style_code_of(variant, clip.displacements)
         if code is not None:
             codes.append(code)

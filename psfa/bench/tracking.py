@@ -15,7 +15,6 @@ import os
 import statistics
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +45,7 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _timed_track(path: str, config_kw: dict, queue) -> None:  # noqa: ANN001
+def _timed_track(path: str, config_kw: dict, queue) -> None:
     """Child process: track once and report wall and CPU seconds, frames and peak RSS."""
     get_topology()
     base_rss = peak_rss_mb()
@@ -228,4 +227,4 @@ if __name__ == "__main__":  # python -m psfa.bench.tracking OUT_DIR [--quick]
     import sys
 
     logging.basicConfig(level=logging.INFO)
-    print(json.dumps(run(Path(sys.argv[1]), quick="--quick" in sys.argv), indent=1))  # noqa: T201
+    print(json.dumps(run(Path(sys.argv[1]), quick="--quick" in sys.argv), indent=1))

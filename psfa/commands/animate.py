@@ -49,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from psfa.audio.decode import load_audio
-    from psfa.pipeline import animate, default_base_model, read_style
     from psfa.inference.style import interpolate_styles
+    from psfa.pipeline import animate, default_base_model, read_style
     from psfa.progress import progress_bar
 
     model = args.model or default_base_model()

@@ -119,8 +119,8 @@ def run_soak(args: argparse.Namespace) -> int:
 
 def run_features(args: argparse.Namespace) -> int:
     from psfa.audio.features import get_featurizer
-    from psfa.bench.probe import ProbeConfig, run_probe
     from psfa.bench.machine import describe, markdown_header
+    from psfa.bench.probe import ProbeConfig, run_probe
     from psfa.bench.report import table, write_markdown, write_results
     from psfa.data.corpus import Corpus, CorpusError
 

@@ -27,10 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from psfa.commands._inputs import load_animation
     from psfa.errors import UserError
     from psfa.export import write
     from psfa.export.gltf import GlbConfig
-    from psfa.commands._inputs import load_animation
 
     fmt = args.format or {".glb": "glb", ".npz": "npz"}.get(args.out.suffix.lower())
     if fmt is None:

@@ -38,8 +38,8 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from psfa.errors import UserError
     from psfa.commands._inputs import load_animation
+    from psfa.errors import UserError
     from psfa.render.video import VideoConfig, render_mp4
 
     anim = load_animation(args.input)

@@ -55,8 +55,8 @@ def load_motion(path: Path, clip_id: str | None):
 
 def run(args: argparse.Namespace) -> int:
     from psfa.files import atomic_write_json
-    from psfa.pipeline import style_document
     from psfa.inference.style import extract_style
+    from psfa.pipeline import style_document
     from psfa.training.checkpoint import load_checkpoint
 
     ck = load_checkpoint(args.checkpoint)

@@ -49,7 +49,7 @@ class Style:
     smoothness: float = 1.0           # x dominance width and closure ramps (slower, smoother motion)
 
     @classmethod
-    def random(cls, rng: np.random.Generator) -> "Style":
+    def random(cls, rng: np.random.Generator) -> Style:
         """A plausible random style (uniform ranges, chosen so styles differ visibly)."""
         u = lambda lo, hi: float(np.round(rng.uniform(lo, hi), 3))  # noqa: E731
         return cls(jaw=u(0.55, 1.5), lip_open=u(0.5, 1.6), rounding=u(0.5, 1.5), protrusion=u(0.4, 1.7),
@@ -60,7 +60,7 @@ class Style:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Style":
+    def from_dict(cls, data: dict) -> Style:
         return cls(**{f.name: float(data[f.name]) for f in fields(cls) if f.name in data})
 
 
@@ -80,7 +80,7 @@ class FaceRig:
         pairs = topology.lip_pairs
         r_corner, l_corner = t[lm["mouth_right"]], t[lm["mouth_left"]]
         self.centre = 0.5 * (t[lm["upper_lip_inner"]] + t[lm["lower_lip_inner"]])
-        cx, cy = self.centre[0], self.centre[1]
+        cx = self.centre[0]
         half_w = 0.5 * abs(l_corner[0] - r_corner[0])
         x, y = t[:, 0], t[:, 1]
         # Lip midline y(x): between paired inner-lip vertices, flat from the outer pairs to the corners.

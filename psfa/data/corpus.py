@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -65,7 +65,7 @@ class Corpus:
 
     # Creation -----------------------------------------------------------------------------------
     @classmethod
-    def create(cls, root: Path | str, topology: str, meta: dict | None = None) -> "Corpus":
+    def create(cls, root: Path | str, topology: str, meta: dict | None = None) -> Corpus:
         root = Path(root)
         if (root / "index.json").exists():
             existing = cls(root)

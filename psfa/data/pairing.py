@@ -70,7 +70,7 @@ def count_pairs(corpus: Corpus) -> tuple[int, int]:
 class AlignmentCache:
     """DTW time maps between clips, kept in memory and on disk."""
 
-    def __init__(self, corpora: list[Corpus], featurizer: "Featurizer") -> None:
+    def __init__(self, corpora: list[Corpus], featurizer: Featurizer) -> None:
         self.corpora = corpora
         self.featurizer = featurizer
         self._memory: dict[tuple[tuple[int, str], tuple[int, str]], tuple[np.ndarray, np.ndarray]] = {}

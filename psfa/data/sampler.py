@@ -11,8 +11,8 @@ log-mel frames, whatever featurizer the batches use).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -58,7 +58,7 @@ class PairBatch:
     closed_ti: torch.Tensor | None = None
     closed_tj: torch.Tensor | None = None
 
-    def to(self, device: torch.device | str) -> "PairBatch":
+    def to(self, device: torch.device | str) -> PairBatch:
         return PairBatch(**{k: v.to(device) if v is not None else None for k, v in vars(self).items()})
 
 

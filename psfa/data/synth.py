@@ -16,9 +16,9 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -54,7 +54,7 @@ class Subject:
                                          "word_gap": v.word_gap}, "style": self.style.to_dict()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Subject":
+    def from_dict(cls, data: dict) -> Subject:
         return cls(id=data["id"], voice=Voice(**data["voice"]), style=Style.from_dict(data["style"]))
 
 

@@ -23,8 +23,8 @@ from __future__ import annotations
 import io
 import logging
 import pickle
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

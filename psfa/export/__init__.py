@@ -21,7 +21,7 @@ log = logging.getLogger(__name__)
 FORMATS = {"npz": ".npz", "obj": ".zip", "ply": ".zip", "glb": ".glb", "arkit": ".json"}
 
 
-def write(animation: Animation, format: str, out_path: Path | str, **options: object) -> list[Path]:  # noqa: A002
+def write(animation: Animation, format: str, out_path: Path | str, **options: object) -> list[Path]:
     """Write ``animation`` as ``format`` (``npz | obj | ply | glb | arkit``) to ``out_path``.
 
     Options go to the format's writer: ``glb`` takes ``config=GlbConfig(...)``; ``obj`` / ``ply``

@@ -15,7 +15,8 @@ import numpy as np
 
 from psfa.errors import UserError
 from psfa.topology import Topology, TopologyError, get_topology
-from psfa.topology.mediapipe import NAME as MEDIAPIPE, NUM_VERTICES as MEDIAPIPE_VERTICES
+from psfa.topology.mediapipe import NAME as MEDIAPIPE
+from psfa.topology.mediapipe import NUM_VERTICES as MEDIAPIPE_VERTICES
 
 #: Version of the NPZ layout written by :meth:`Animation.save_npz`.
 NPZ_FORMAT_VERSION = 1
@@ -104,8 +105,8 @@ class Animation:
     # ------------------------------------------------------------------ construction
 
     @classmethod
-    def from_topology(cls, displacements: np.ndarray, topology: "Topology | str", identity: np.ndarray | None = None,
-                      audio: np.ndarray | None = None, sample_rate: int = 16000, fps: float = 25.0) -> "Animation":
+    def from_topology(cls, displacements: np.ndarray, topology: Topology | str, identity: np.ndarray | None = None,
+                      audio: np.ndarray | None = None, sample_rate: int = 16000, fps: float = 25.0) -> Animation:
         """Build an animation on a topology (its template is the identity unless one is given).
 
         Args:
@@ -154,7 +155,7 @@ class Animation:
         d = self.displacements if frame is None else self.displacements[frame]
         return d + self.identity
 
-    def with_audio(self, audio: np.ndarray | None, sample_rate: int) -> "Animation":
+    def with_audio(self, audio: np.ndarray | None, sample_rate: int) -> Animation:
         """A copy sharing the arrays, with other audio."""
         return Animation(self.displacements, self.identity, self.triangles, self.fps, self.topology, audio, sample_rate)
 
@@ -185,7 +186,7 @@ class Animation:
         return path
 
     @classmethod
-    def load_npz(cls, path: Path | str) -> "Animation":
+    def load_npz(cls, path: Path | str) -> Animation:
         """Read an NPZ written by :meth:`save_npz` (or any NPZ with the same keys); never unpickles."""
         path = Path(path)
         if not path.is_file():

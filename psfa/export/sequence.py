@@ -7,9 +7,9 @@ that import "mesh sequences" keep the connectivity). The zip holds exactly ``T``
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

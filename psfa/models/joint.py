@@ -29,7 +29,7 @@ class ModelConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ModelConfig":
+    def from_dict(cls, data: dict) -> ModelConfig:
         dec = dict(data["decomposition"])
         spiral = dict(dec.pop("spiral"))
         decoder = dict(dec.pop("decoder"))

@@ -6,8 +6,8 @@ OpenGL is imported only when a video is rendered, after ``PYOPENGL_PLATFORM=egl`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -17,9 +17,9 @@ from psfa.render.video import VideoConfig
 from psfa.render.video import render_mp4 as _render_mp4
 
 
-def render_mp4(animation: "Animation", out_path: Path | str, mode: str = "shaded", size: int = 512,
+def render_mp4(animation: Animation, out_path: Path | str, mode: str = "shaded", size: int = 512,
                progress: Callable[[str, float], None] | None = None,
-               ground_truth: "Animation | np.ndarray | None" = None, config: "VideoConfig | None" = None) -> Path:
+               ground_truth: Animation | np.ndarray | None = None, config: VideoConfig | None = None) -> Path:
     """Render to an H.264 + AAC MP4; see :func:`psfa.render.video.render_mp4`."""
     return _render_mp4(animation, out_path, mode=mode, size=size, progress=progress, ground_truth=ground_truth,
                        config=config)

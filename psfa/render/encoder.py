@@ -46,7 +46,7 @@ def ffmpeg_exe() -> str:
         import imageio_ffmpeg
 
         return imageio_ffmpeg.get_ffmpeg_exe()
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         raise EncodeError(f"no ffmpeg binary ({exc}); pip install imageio-ffmpeg") from exc
 
 
@@ -98,7 +98,7 @@ class Mp4Writer:
             cmd += ["-threads", str(cfg.threads)]
         return cmd + [str(self.path)]
 
-    def __enter__(self) -> "Mp4Writer":
+    def __enter__(self) -> Mp4Writer:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         wav = None
         if self._audio is not None:
@@ -144,7 +144,7 @@ class Mp4Writer:
                 self._proc.kill()
         raise EncodeError(f"ffmpeg failed: {err.decode(errors='replace').strip()[-400:] or self._error}")
 
-    def __exit__(self, exc_type, exc, tb) -> None:  # noqa: ANN001
+    def __exit__(self, exc_type, exc, tb) -> None:
         assert self._proc is not None and self._thread is not None
         self._queue.put(None)
         self._thread.join()

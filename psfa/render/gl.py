@@ -69,7 +69,7 @@ class EglContext:
             self._platform = EGLPlatform(1, 1)
             self._platform.init_context()
             self._platform.make_current()
-        except Exception as exc:  # noqa: BLE001 - EGL/driver failures come as many exception types
+        except Exception as exc:  # EGL/driver failures come as many exception types
             raise RenderUnavailable(f"cannot create an EGL context ({type(exc).__name__}: {exc}); "
                                     f"apt-get install {EGL_PACKAGES}, or run `psfa doctor`") from exc
 

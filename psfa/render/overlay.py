@@ -53,7 +53,7 @@ def colorbar_strip(width: int, height: int, vmax: float, lut_name: str, backgrou
 
     fg = "#e6e6e6"
 
-    def draw(fig) -> None:  # noqa: ANN001
+    def draw(fig) -> None:
         fig.patch.set_alpha(1.0)
         fig.patch.set_facecolor(background)
         ax = fig.add_axes((0.12, 0.1, 0.22, 0.8))
@@ -68,7 +68,7 @@ def colorbar_strip(width: int, height: int, vmax: float, lut_name: str, backgrou
 def text_overlay(width: int, height: int, labels: list[tuple[float, str]], fontsize: int) -> np.ndarray:
     """``(height, width, 4)`` uint8 RGBA with white labels at the top, at x fractions of the width."""
 
-    def draw(fig) -> None:  # noqa: ANN001
+    def draw(fig) -> None:
         for x, text in labels:
             fig.text(x, 0.985, text, color="white", fontsize=fontsize, ha="left", va="top",
                      bbox={"facecolor": (0, 0, 0, 0.35), "edgecolor": "none", "pad": 3})

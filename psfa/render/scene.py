@@ -302,7 +302,7 @@ class FaceRenderer:
             self._ctx.delete()
             self._ctx = None
 
-    def __enter__(self) -> "FaceRenderer":
+    def __enter__(self) -> FaceRenderer:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -138,7 +138,7 @@ class SoftwareFaceRenderer:
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> "SoftwareFaceRenderer":
+    def __enter__(self) -> SoftwareFaceRenderer:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -99,7 +99,7 @@ class Topology:
                  lip_pairs=self.lip_pairs, **arrays)
 
     @classmethod
-    def load(cls, path: Path) -> "Topology":
+    def load(cls, path: Path) -> Topology:
         """Read a topology written by :meth:`save` (no pickles)."""
         with np.load(path, allow_pickle=False) as z:
             regions = {k[len("region_"):]: z[k].astype(np.int64) for k in z.files if k.startswith("region_")}

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING
 
 from psfa.data.corpus import ClipInfo, Corpus
 from psfa.errors import InputMediaError
@@ -66,7 +67,7 @@ def add_videos(corpus_dir: Path | str, videos: Sequence[Path | str], progress: C
     return added
 
 
-def add_manifest_rows(corpus_dir: Path | str, rows: Sequence["ManifestRow"],
+def add_manifest_rows(corpus_dir: Path | str, rows: Sequence[ManifestRow],
                       progress: Callable[[str, float], None] | None = None, *, max_clip_seconds: float = 10.0
                       ) -> list[ClipInfo]:
     """Track manifest rows into a corpus, one subject per person; resumable.

@@ -68,7 +68,7 @@ class FaceMeshTracker:
         self._warmup = warmup
         self._had_face = False
 
-    def __enter__(self) -> "FaceMeshTracker":
+    def __enter__(self) -> FaceMeshTracker:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -115,7 +115,7 @@ class Recording:
         return directory
 
     @classmethod
-    def load(cls, directory: Path | str) -> "Recording":
+    def load(cls, directory: Path | str) -> Recording:
         directory = Path(directory)
         try:
             meta = json.loads((directory / "meta.json").read_text())

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -22,8 +22,7 @@ from psfa.models.joint import JointModel, build_model
 from psfa.topology import Topology, get_topology
 from psfa.training.basis import collect_frames, pca_basis
 from psfa.training.card import write_model_card
-from psfa.training.checkpoint import (check_topology, load_checkpoint, load_optimizer_state, read_meta,
-                                      save_checkpoint)
+from psfa.training.checkpoint import check_topology, load_checkpoint, load_optimizer_state, read_meta, save_checkpoint
 from psfa.training.device import resolve_device, torch_threads
 from psfa.training.presets import TrainConfig
 from psfa.training.step import train_step

@@ -83,7 +83,7 @@ class TrainConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
+    def from_dict(cls, data: dict) -> TrainConfig:
         d = dict(data)
         d["model"] = ModelConfig.from_dict(d["model"])
         d["losses"] = LossWeights(**d["losses"])

@@ -11,9 +11,8 @@ from typing import Any
 from sqlalchemy import or_, select
 
 from service.registry.db import Registry
+from service.registry.models import TERMINAL, Artifact, Job, JobLog, JobStatus, Recording, StyleVersion, Subject, Tenant
 from service.registry.queries import job_select
-from service.registry.models import (TERMINAL, Artifact, Job, JobLog, JobStatus, Recording, StyleVersion, Subject,
-                                     Tenant)
 from service.schemas.jobs import JobEnvelope
 
 PAGE_LOG_LINES = 200

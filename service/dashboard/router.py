@@ -19,8 +19,14 @@ from fastapi.templating import Jinja2Templates
 
 from service.auth import Principal, end_session, issue_session, lookup_key, require, require_admin
 from service.dashboard import queries as dq
-from service.dashboard.session import (LOGIN_CSRF_COOKIE, PageSession, csrf_matches, login_token, page_session,
-                                       set_login_cookie)
+from service.dashboard.session import (
+    LOGIN_CSRF_COOKIE,
+    PageSession,
+    csrf_matches,
+    login_token,
+    page_session,
+    set_login_cookie,
+)
 from service.dispatch import enqueue
 from service.problems import Problem
 from service.registry import queries as rq
@@ -38,7 +44,7 @@ JOBS_PAGE = 100
 
 
 def _fmt_time(value: dt.datetime | None) -> str:
-    return value.astimezone(dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S") if value else ""
+    return value.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M:%S") if value else ""
 
 
 def _fmt_size(n: int | None) -> str:

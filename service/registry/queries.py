@@ -11,8 +11,17 @@ from sqlalchemy import Select, func, select
 from service.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
-from service.registry.models import (TERMINAL, Job, JobLog, JobStatus, StyleVersion, Subject, SubjectStatus,
-                                     WorkerHeartbeat, utcnow)
+from service.registry.models import (
+    TERMINAL,
+    Job,
+    JobLog,
+    JobStatus,
+    StyleVersion,
+    Subject,
+    SubjectStatus,
+    WorkerHeartbeat,
+    utcnow,
+)
 
 
 def job_select(tenant_id: str | None = None, status: str | None = None, kind: str | None = None,

@@ -128,7 +128,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
     elif ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
         try:
             form = await request.form(max_files=1, max_fields=20)
-        except Exception as e:  # starlette raises MultiPartException / HTTPException for bad bodies
+        except Exception as e:  # noqa: BLE001 - starlette raises MultiPartException / HTTPException for bad bodies
             raise Problem("bad-request", f"the multipart body cannot be parsed: {e}") from None
         audio = form.get("audio")
         if not isinstance(audio, UploadFile):
@@ -157,7 +157,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
     if running_here is not None and wait:
         try:  # shielded: a timeout or a client gone leaves the job running
             await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(running_here)), wait)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
     envelope = await _replay_job(registry, principal, job.id)
     while wait and envelope.status in ("queued", "running") and time.monotonic() < deadline:

@@ -14,7 +14,8 @@ from service.dispatch import enqueue
 from service.problems import Problem
 from service.registry.jobs import request_cancel
 from service.registry.models import TERMINAL, Job, JobLog
-from service.registry.queries import job_select, retry_job as retry_registry_job
+from service.registry.queries import job_select
+from service.registry.queries import retry_job as retry_registry_job
 from service.routes.common import render_job, scoped_get
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope, JobList, JobLogs, JobStatusName, LogEntry

@@ -36,9 +36,9 @@ from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from psfa.errors import UserError
+from psfa.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
 from service.auth import SESSION_COOKIE, Principal, _key_principal, _principal, load_session
 from service.problems import Problem, problem_body
-from psfa.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +124,7 @@ async def stream(ws: WebSocket) -> None:
         await _fail(ws, e.code, str(e))
     except WebSocketDisconnect:
         log.debug("stream client went away")
-    except Exception:  # noqa: BLE001 - the client gets a clean error, the log the trace
+    except Exception:  # the client gets a clean error, the log the trace
         log.exception("stream failed")
         await _fail(ws, "internal-error", "an unexpected error occurred")
     finally:
@@ -230,7 +230,7 @@ def _start_message(sid: str, style, loaded, session, dtype: str, cfg, mesh: bool
 async def _receive_text(ws: WebSocket, timeout: float) -> str:
     try:
         msg = await asyncio.wait_for(ws.receive(), timeout)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         raise StreamError("stream-idle", f"send the start message within {timeout:g} s") from None
     if msg["type"] == "websocket.disconnect":
         raise WebSocketDisconnect(msg.get("code", 1000))

@@ -10,8 +10,7 @@ from pydantic import BaseModel, Field
 from sqlalchemy import select
 
 from service import idempotency
-from service.auth import (ADMIN_SCOPES, DEFAULT_SCOPES, Principal, generate_key, hash_key, require,
-                          require_admin)
+from service.auth import ADMIN_SCOPES, DEFAULT_SCOPES, Principal, generate_key, hash_key, require, require_admin
 from service.deps import get_registry, get_settings
 from service.problems import Problem
 from service.registry.ids import new_id

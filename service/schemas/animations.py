@@ -23,7 +23,7 @@ class AnimationTextRequest(BaseModel):
     webhook: HttpUrl | None = None
 
     @model_validator(mode="after")
-    def _one_style(self) -> "AnimationTextRequest":
+    def _one_style(self) -> AnimationTextRequest:
         if not self.subject_id and not self.style_version_id:
             raise ValueError("give subject_id or style_version_id")
         return self

@@ -36,7 +36,7 @@ class ArtifactOut(BaseModel):
     meta: dict[str, Any] = Field(default_factory=dict)
 
     @classmethod
-    def of(cls, a: Artifact) -> "ArtifactOut":
+    def of(cls, a: Artifact) -> ArtifactOut:
         return cls(id=a.id, kind=a.kind, filename=a.filename, content_type=a.content_type, size=a.size,
                    sha256=a.sha256, created_at=a.created_at, url=f"/v1/artifacts/{a.id}",
                    subject_id=a.subject_id, job_id=a.job_id, meta=a.meta or {})

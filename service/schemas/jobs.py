@@ -48,7 +48,7 @@ class JobEnvelope(BaseModel):
     urls: JobUrls
 
     @classmethod
-    def of(cls, job: Job, logs: list[str] | None = None) -> "JobEnvelope":
+    def of(cls, job: Job, logs: list[str] | None = None) -> JobEnvelope:
         artifacts = {}
         for a in (job.output or {}).get("artifacts", []) if job.status == "succeeded" else []:
             artifacts[a["format"]] = a["url"]

@@ -24,7 +24,7 @@ class StyleVersionOut(BaseModel):
     preview_url: str | None = Field(default=None, description="MP4 of this style speaking a reference sentence")
 
     @classmethod
-    def of(cls, v: StyleVersion) -> "StyleVersionOut":
+    def of(cls, v: StyleVersion) -> StyleVersionOut:
         return cls(id=v.id, version=v.version, preset=v.preset, metrics=v.metrics or {}, code_dim=len(v.code or []),
                    created_at=v.created_at, job_id=v.job_id,
                    preview_url=f"/v1/artifacts/{v.preview_artifact_id}" if v.preview_artifact_id else None)
@@ -43,7 +43,7 @@ class SubjectOut(BaseModel):
     updated_at: dt.datetime
 
     @classmethod
-    def of(cls, s: Subject, versions: list[StyleVersion] | None = None) -> "SubjectOut":
+    def of(cls, s: Subject, versions: list[StyleVersion] | None = None) -> SubjectOut:
         return cls(id=s.id, name=s.name, status=s.status, preset=s.preset, quality=s.quality or {}, error=s.error,
                    current_style_version_id=s.current_style_version_id,
                    style_versions=[StyleVersionOut.of(v) for v in versions or []],

@@ -78,7 +78,7 @@ class Storage(abc.ABC):
         the error being handled."""
         try:
             self.delete_prefix(prefix)
-        except Exception:  # noqa: BLE001 - best effort by design
+        except Exception:  # best effort by design
             log.warning("could not delete %s from the artifact store", prefix, exc_info=True)
 
     def probe_write(self) -> None:
@@ -115,7 +115,7 @@ class Storage(abc.ABC):
         return folder
 
 
-def hashing_chunks(stream: BinaryIO, limit: int | None, digest: "hashlib._Hash") -> Iterator[bytes]:
+def hashing_chunks(stream: BinaryIO, limit: int | None, digest: hashlib._Hash) -> Iterator[bytes]:
     """Read ``stream`` in chunks, update ``digest``, raise TooLarge past ``limit`` bytes."""
     total = 0
     while True:

@@ -56,7 +56,6 @@ class StreamEngine:
         """The checkpoint, featurizer (and its streaming parts) and style code of a style version, from
         the process's cache (blocking: call it in the pool)."""
         from psfa.audio.features import get_featurizer
-
         from service.streaming.features import stream_parts
         from worker import inference as cached
 

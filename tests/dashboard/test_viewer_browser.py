@@ -72,10 +72,10 @@ def test_the_live_page_streams_the_microphone_and_the_face_moves(live, subject, 
         try:
             page.wait_for_function("() => Number(document.getElementById('live').dataset.frames) >= 75",
                                    timeout=60000)
-        except Exception:
+        except Exception as exc:  # Playwright's timeout: say what the page shows
             raise AssertionError(f"state {page.locator('#live').get_attribute('data-state')} frames "
                                  f"{page.locator('#live').get_attribute('data-frames')}: "
-                                 f"{page.locator('#live-status').inner_text()} {console.errors}\n{live.log_tail()}")
+                                 f"{page.locator('#live-status').inner_text()} {console.errors}\n{live.log_tail()}") from exc
         page.get_by_role("button", name="Stop").click()
         page.wait_for_function("() => document.getElementById('live').dataset.state === 'ended'", timeout=30000)
         motion = float(page.locator("#live").get_attribute("data-motion"))

@@ -10,7 +10,6 @@ from psfa.data import features as feature_cache
 from psfa.data.features import corpus_features
 
 
-
 def test_corpus_features_cache(tmp_path, tone_burst) -> None:
     c = Corpus.create(tmp_path / "c", "toy")
     c.add(Clip(subject="s", sentence="a", transcript="", audio=tone_burst(0.2, total=1.0),

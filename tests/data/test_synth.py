@@ -4,8 +4,16 @@ import numpy as np
 import pytest
 
 from psfa.data.articulation import Style, rig_for
-from psfa.data.synth import (Subject, SynthConfig, assign_sentences, corpus_subjects, random_subject,
-                             render_sentence, restyle, synthesize_corpus)
+from psfa.data.synth import (
+    Subject,
+    SynthConfig,
+    assign_sentences,
+    corpus_subjects,
+    random_subject,
+    render_sentence,
+    restyle,
+    synthesize_corpus,
+)
 from psfa.data.visemes import is_bilabial
 from psfa.topology import get_topology
 

@@ -40,7 +40,7 @@ def _write_release(root, rng) -> dict:
 
 
 def test_vocaset_release_layout(tmp_path) -> None:
-    truth = _write_release(tmp_path / "voca", np.random.default_rng(0))
+    _write_release(tmp_path / "voca", np.random.default_rng(0))
     corpus = load_vocaset(tmp_path / "voca", tmp_path / "corpus", same_name_same_sentence=True)
     assert corpus.topology == "flame5023" and len(corpus) == 4 and len(corpus.subjects) == 2
     clip = corpus.load("FaceTalk_170725_00137_TA__sentence02")

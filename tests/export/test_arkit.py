@@ -17,8 +17,7 @@ from psfa.export.animation import Animation, AnimationError
 from psfa.export.arkit import ArkitConfig, ArkitSolver, SolverConfig, build_basis, solve_animation
 from psfa.export.arkit.formats import read_json, read_live_link_csv, timecode, write_live_link_csv
 from psfa.export.arkit.mesh import boundary_loops, mirror_field, mirror_map
-from psfa.export.arkit.names import (ARKIT_NAMES, INDEX, LIVE_LINK_FACE_COLUMNS, live_link_face_name,
-                                     mirror_permutation)
+from psfa.export.arkit.names import ARKIT_NAMES, INDEX, LIVE_LINK_FACE_COLUMNS, live_link_face_name, mirror_permutation
 from psfa.export.arkit.rig import ArkitBasis, RigConfig
 from psfa.export.gltf import accessor_array, read_glb
 from psfa.topology import Topology

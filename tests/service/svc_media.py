@@ -20,7 +20,7 @@ def make_video(path: Path, seconds: float, audio: bool = True, size: int = 64, f
         if audio:
             a = c.add_stream("aac", rate=16000)
             a.layout = "mono"
-        for i in range(int(seconds * fps)):
+        for _ in range(int(seconds * fps)):
             img = rng.integers(0, 255, (size, size, 3), dtype=np.uint8)
             frame = av.VideoFrame.from_ndarray(img, format="rgb24")
             for p in v.encode(frame):

@@ -63,7 +63,7 @@ class Proc:
     proc: subprocess.Popen | None = None
     _log: object = None
 
-    def start(self) -> "Proc":
+    def start(self) -> Proc:
         self._log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(self.args, cwd=REPO, env=self.env, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True)
@@ -129,7 +129,7 @@ class RedisServer:
     def url(self) -> str:
         return f"redis://127.0.0.1:{self.port}/0"
 
-    def start(self) -> "RedisServer":
+    def start(self) -> RedisServer:
         if not Path(REDIS_SERVER).exists():
             pytest.skip(f"redis-server not found ({REDIS_SERVER})")
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -172,7 +172,7 @@ class MotoS3:
         """The AWS variables boto3 reads (service/storage/s3.py): endpoint and dummy credentials."""
         return {"AWS_ENDPOINT_URL": self.endpoint, **AWS_TEST_ENV}
 
-    def start(self) -> "MotoS3":
+    def start(self) -> MotoS3:
         try:
             import moto.server  # noqa: F401
         except ImportError:
@@ -236,7 +236,7 @@ def send_slowly(port: int, head: bytes, every_s: float | None, *, filler: bytes 
         while time.monotonic() - t0 < limit_s:
             try:
                 chunk = s.recv(65536)
-            except socket.timeout:
+            except TimeoutError:
                 if every_s is not None:
                     try:
                         s.sendall(filler)

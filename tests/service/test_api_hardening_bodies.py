@@ -17,7 +17,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from sqlalchemy import func, select as sql_select
+from sqlalchemy import func
+from sqlalchemy import select as sql_select
 from svc_api import Api, make_api
 
 from service.app import json_depth
@@ -107,7 +108,7 @@ class Live:
                                                     timeout_keep_alive=30))
         self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
 
-    def start(self) -> "Live":
+    def start(self) -> Live:
         self.thread.start()
         deadline = time.monotonic() + 20
         while not self.server.started:
@@ -143,7 +144,7 @@ class Live:
                 sent += len(chunk)
             else:
                 s.sendall(b"0\r\n\r\n")
-        except (BrokenPipeError, ConnectionResetError, socket.timeout):
+        except (TimeoutError, BrokenPipeError, ConnectionResetError):
             pass  # the server closed the connection after answering
         resp = http.client.HTTPResponse(s)
         resp.begin()

@@ -47,7 +47,7 @@ def test_no_server_errors_and_schema_conformance(live_api) -> None:
             if not any(k.lower() in ("authorization", "x-api-key") for k in headers):
                 headers["Authorization"] = f"Bearer {live_api.key_a}"
             case.headers = headers
-            case.call_and_validate(checks=checks)
+            case.call_and_validate(checks=checks)  # noqa: B023 - called within this iteration
 
         run()
         ran.append(op.label)

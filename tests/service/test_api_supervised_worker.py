@@ -24,8 +24,17 @@ import pytest
 from psfa.settings import Settings
 from service.registry import jobs as jobstate
 from service.registry.db import Registry
-from service.registry.models import (TERMINAL, Job, JobLog, JobStatus, StyleVersion, Subject, Tenant, WorkerHeartbeat,
-                                     utcnow)
+from service.registry.models import (
+    TERMINAL,
+    Job,
+    JobLog,
+    JobStatus,
+    StyleVersion,
+    Subject,
+    Tenant,
+    WorkerHeartbeat,
+    utcnow,
+)
 from service.supervisor import WorkerSupervisor, expire_leases_of, next_backoff
 
 REPO = Path(__file__).resolve().parents[2]

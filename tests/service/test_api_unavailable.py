@@ -149,7 +149,7 @@ def test_storage_recovers(api, media) -> None:
 class _FailingS3:
     """An S3 client whose every call fails the way botocore does."""
 
-    class exceptions:  # noqa: N801 - mirrors boto3's client.exceptions
+    class exceptions:  # mirrors boto3's client.exceptions
         ClientError = ClientError
 
     def __init__(self, error: Exception) -> None:

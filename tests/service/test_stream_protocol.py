@@ -10,9 +10,9 @@ import pytest
 from starlette.websockets import WebSocketDisconnect
 from test_api_fast_path import _base_subject
 
+from psfa.streaming.frames import HEADER_BYTES, decode_frame, encode_frame
 from service.registry.models import Subject
 from service.streaming.config import StreamConfig
-from psfa.streaming.frames import HEADER_BYTES, decode_frame, encode_frame
 
 
 def _pcm16(audio: np.ndarray) -> bytes:

@@ -70,7 +70,7 @@ def test_faces_point_to_camera(topo: Topology) -> None:
 def test_boundary_loops_are_outline_eyes_and_mouth(topo: Topology) -> None:
     loops = _boundary_loops(topo.triangles)
     assert len(loops) == 4
-    sets = [set(l) for l in loops]
+    sets = [set(loop) for loop in loops]
     oval = set(topo.regions["oval"].tolist())
     inner = set(mpt.LIPS_INNER)
     left_eye = set(mpt.region_vertices("LEFT_EYE").tolist())

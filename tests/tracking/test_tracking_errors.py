@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import skimage.data
+from tracking_media import speechlike_audio, write_video
 
 from psfa.errors import InputMediaError
 from psfa.tracking import TrackConfig, track
-from tracking_media import speechlike_audio, write_video
 
 SHORT = TrackConfig(min_seconds=1.0)
 

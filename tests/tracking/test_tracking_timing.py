@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tracking_media import speechlike_audio, write_video
 
 from psfa.tracking import TrackConfig, track
 from psfa.tracking.media import probe
 from psfa.tracking.synthetic import warped_astronaut
-from tracking_media import speechlike_audio, write_video
 
 
 @pytest.fixture(scope="module")

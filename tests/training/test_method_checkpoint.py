@@ -12,8 +12,13 @@ from safetensors.torch import load_file, save_file
 
 from psfa.errors import UserError
 from psfa.models import build_model
-from psfa.training.checkpoint import (CheckpointError, TopologyMismatchError, load_checkpoint,
-                                      load_optimizer_state, save_checkpoint)
+from psfa.training.checkpoint import (
+    CheckpointError,
+    TopologyMismatchError,
+    load_checkpoint,
+    load_optimizer_state,
+    save_checkpoint,
+)
 from psfa.training.presets import get_preset
 
 

@@ -2,8 +2,7 @@ from __future__ import annotations
 
 import torch
 
-from psfa.training.losses import (MotionLossConfig, closure_loss, lip_loss, motion_loss, position_loss,
-                                  velocity_loss)
+from psfa.training.losses import MotionLossConfig, closure_loss, lip_loss, motion_loss, position_loss, velocity_loss
 
 
 def test_losses_zero_on_identity_and_positive_otherwise():

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from types import SimpleNamespace
 
 import pytest
@@ -48,7 +48,7 @@ def test_arkit_output_registers_three_artifacts(ctx, tmp_path) -> None:
     assert doc["frames"] == 30 and len(doc["names"]) == 52
     assert ctx.storage.local_path(arts[1].storage_key).read_text().startswith("Timecode,BlendShapeCount,")
     job.status, job.progress_stage, job.progress_percent = "succeeded", "done", 100.0
-    job.attempts, job.created_at = 1, datetime.now(timezone.utc)
+    job.attempts, job.created_at = 1, datetime.now(UTC)
     job.output = {"artifacts": [{"id": a.id, "format": a.meta["format"], "url": f"/v1/artifacts/{a.id}"}
                                 for a in arts]}
     envelope = JobEnvelope.of(job, [])

@@ -97,10 +97,10 @@ def test_animate_audio_to_npz_and_mp4(stack, enrolled, shared_data) -> None:
 
 
 def test_cached_animate_equals_the_pipeline(stack, enrolled, shared_data) -> None:
-    from psfa import pipeline
-    from psfa.audio.decode import load_audio
     from sqlalchemy import select
 
+    from psfa import pipeline
+    from psfa.audio.decode import load_audio
     from service.registry.models import StyleVersion
     from worker import inference
     from worker.context import WorkerContext
@@ -121,15 +121,15 @@ def test_cached_animate_equals_the_pipeline(stack, enrolled, shared_data) -> Non
 
 
 def test_text_animation_with_webhook(stack, enrolled) -> None:
-    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
     import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
     from service.webhooks import tenant_secret, verify
 
     got = []
 
     class Hook(BaseHTTPRequestHandler):
-        def do_POST(self):  # noqa: N802
+        def do_POST(self):
             body = self.rfile.read(int(self.headers["Content-Length"]))
             got.append((dict(self.headers), body))
             self.send_response(500 if len(got) == 1 else 204)  # first delivery fails: retried

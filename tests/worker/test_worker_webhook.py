@@ -21,7 +21,7 @@ def receiver():
     state = {"codes": [], "got": []}
 
     class Hook(BaseHTTPRequestHandler):
-        def do_POST(self):  # noqa: N802
+        def do_POST(self):
             body = self.rfile.read(int(self.headers["Content-Length"]))
             state["got"].append((dict(self.headers), body))
             self.send_response(state["codes"].pop(0) if state["codes"] else 200)

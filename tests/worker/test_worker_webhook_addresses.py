@@ -42,7 +42,7 @@ class FakeResolver:
         self._real = socket.getaddrinfo
         monkeypatch.setattr(socket, "getaddrinfo", self)
 
-    def __call__(self, host, port, family=0, type=0, proto=0, flags=0):  # noqa: A002 - socket's names
+    def __call__(self, host, port, family=0, type=0, proto=0, flags=0):  # socket's names
         if host != NAME:
             return self._real(host, port, family, type, proto, flags)
         addresses = self.answers[min(self.lookups, len(self.answers) - 1)]
@@ -59,7 +59,7 @@ def _receiver(tls: ssl.SSLContext | None = None):
     got: list[dict] = []
 
     class Hook(BaseHTTPRequestHandler):
-        def do_POST(self):  # noqa: N802
+        def do_POST(self):
             self.rfile.read(int(self.headers["Content-Length"]))
             got.append(dict(self.headers))
             self.send_response(200)

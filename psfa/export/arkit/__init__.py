@@ -18,7 +18,7 @@ from psfa.export.animation import Animation, AnimationError
 from psfa.export.arkit.formats import ArkitTrack, write_arkit_glb, write_json, write_live_link_csv
 from psfa.export.arkit.names import ARKIT_NAMES, LIVE_LINK_FACE_COLUMNS, NUM_SHAPES
 from psfa.export.arkit.rig import RIG_VERSION, ArkitBasis, RigConfig, build_basis
-from psfa.export.arkit.solver import ArkitSolver, SolveResult, SolverConfig
+from psfa.export.arkit.solver import ArkitSolver, SolverConfig, SolveResult
 from psfa.topology import TopologyError, get_topology
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,8 @@ build shapes with: handles -> smoothest displacement field, jaw-weighted rigid m
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 import scipy.sparse.linalg

@@ -24,8 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from psfa.export.animation import Animation, AnimationError
-from psfa.export.arkit.names import (ARKIT_NAMES, INDEX, LIVE_LINK_FACE_COLUMNS, LIVE_LINK_FACE_ROTATIONS,
-                                     LIVE_LINK_FACE_SHAPES, NUM_SHAPES, live_link_face_name)
+from psfa.export.arkit.names import (
+    ARKIT_NAMES,
+    INDEX,
+    LIVE_LINK_FACE_COLUMNS,
+    LIVE_LINK_FACE_ROTATIONS,
+    LIVE_LINK_FACE_SHAPES,
+    NUM_SHAPES,
+    live_link_face_name,
+)
 from psfa.export.arkit.rig import ArkitBasis
 from psfa.export.arkit.solver import SolveResult
 from psfa.export.gltf import GlbConfig, build_gltf, glb_bytes

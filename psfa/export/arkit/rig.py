@@ -42,7 +42,8 @@ import numpy as np
 
 from psfa.export.arkit import mesh as M
 from psfa.export.arkit.face import Face, features, rigid
-from psfa.export.arkit.mouth import jaw_open as build_jaw_open, mouth_shapes
+from psfa.export.arkit.mouth import jaw_open as build_jaw_open
+from psfa.export.arkit.mouth import mouth_shapes
 from psfa.export.arkit.names import ARKIT_NAMES, INDEX, NUM_SHAPES, mirror_name
 from psfa.export.arkit.upper import upper_face_shapes
 from psfa.topology import Topology
