@@ -20,6 +20,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import uvicorn
 from pydantic import ValidationError
@@ -118,7 +119,7 @@ def serve(settings: Settings, app) -> None:
     (:func:`api_process_app`) on the same socket."""
     # request bodies are paced by the app (service.app.BodyLimits: 408 for a slow loris); a stop
     # waits this long for open requests (a slow download, say) before it closes their connections
-    options = dict(host=settings.host, port=settings.port, log_level=settings.log_level.lower(),
+    options: dict[str, Any] = dict(host=settings.host, port=settings.port, log_level=settings.log_level.lower(),
                    timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S, access_log=access_log(settings))
     if settings.api_workers > 1:
         uvicorn.run("service.__main__:api_process_app", factory=True, workers=settings.api_workers, **options)

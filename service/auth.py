@@ -24,6 +24,7 @@ from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBea
 from itsdangerous import BadSignature, URLSafeTimedSerializer
 from sqlalchemy import delete, select
 from starlette.concurrency import run_in_threadpool
+from starlette.requests import HTTPConnection
 
 from psfa.settings import Environment, Settings
 from service.problems import Problem
@@ -244,7 +245,7 @@ def cached_principal(request: Request, secret: str) -> Principal | None:
     return cache.get(hash_key(secret.strip())) if cache is not None else None
 
 
-def _key_principal(request: Request, secret: str) -> Principal:
+def _key_principal(request: HTTPConnection, secret: str) -> Principal:
     """The principal of an API key: from the cache, else from the registry (then cached); 401 if none."""
     registry: Registry = request.app.state.registry
     cache: KeyCache | None = getattr(request.app.state, "key_cache", None)
@@ -291,6 +292,7 @@ def _cookie_principal(request: Request) -> Principal:
         if check.refused is not None:
             raise _unauthorized(_SESSION_REFUSALS[check.refused])
         data, row = check.data, check.key
+        assert data is not None and row is not None  # not refused: both are set
         if request.method not in SAFE_METHODS:
             sent = request.headers.get(CSRF_HEADER, "")
             if not sent or not hmac.compare_digest(sent, str(data["csrf"])):

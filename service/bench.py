@@ -138,7 +138,7 @@ def bench_get_job(server: Server, data_dir: Path, requests: int, concurrency: in
 
     single: list[float] = []
     worker(requests // 2, single)
-    per = [[] for _ in range(concurrency)]
+    per: list[list[float]] = [[] for _ in range(concurrency)]
     threads = [threading.Thread(target=worker, args=(requests // concurrency, per[i])) for i in range(concurrency)]
     t0 = time.perf_counter()
     for t in threads:

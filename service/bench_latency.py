@@ -348,7 +348,7 @@ def run(out_dir: Path, quick: bool = False, baseline: Path | None = None, baseli
             seconds, status, job_id = animate_once(svc, wav)
             r.update({"first_request_s": round(seconds, 3), "first_request_status": status,
                       "poll_job_id": job_id, "health": svc.health()})
-        per = {svc.name: {"polls": [], "animate": []} for svc in services}
+        per: dict[str, dict[str, list]] = {svc.name: {"polls": [], "animate": []} for svc in services}
         for _ in range(rounds):  # alternate the trees phase by phase: both see the same load
             for svc in services:
                 per[svc.name]["polls"].append(bench_polls(svc, results[svc.name]["poll_job_id"],

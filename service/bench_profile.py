@@ -151,7 +151,7 @@ def profile(work: Path, repeats: int = 20) -> dict:
     wav.write_bytes(speech_10s())
     from psfa.audio.decode import load_audio
     from psfa.audio.embedding import SpeechEmbedding
-    from psfa.audio.features import get_featurizer
+    from psfa.audio.features import Concat, get_featurizer
     from psfa.inference.generate import audio_to_windows, generate
     from psfa.pipeline import animate_loaded, default_base_model
     from psfa.training.checkpoint import load_checkpoint
@@ -204,6 +204,7 @@ def profile(work: Path, repeats: int = 20) -> dict:
         cold_featurizer, max(3, repeats // 4))
     ck = load_checkpoint(base)
     feat = get_featurizer(ck.featurizer)
+    assert isinstance(feat, Concat)  # the base model's logmel+speechemb
     a["features: logmel"] = _median(lambda: feat.parts[0](audio), repeats)
     emb = SpeechEmbedding()
     emb.shared = False

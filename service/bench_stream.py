@@ -29,6 +29,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -150,7 +151,7 @@ def run(out_dir: Path, streams: list[int], seconds: float) -> dict:
             from psfa.streaming.client import stream_audio
 
             asyncio.run(stream_audio(svc.url, svc.key, audio[:32000], "sub_latency"))  # loads the stream parts
-            results = {"machine": {"cpus": os.cpu_count(), "load_avg_1m_start": round(os.getloadavg()[0], 2)},
+            results: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "load_avg_1m_start": round(os.getloadavg()[0], 2)},
                        "equality": equality(svc.url, svc.key, audio), "realtime": []}
             load0 = os.getloadavg()[0]
             results["step_cpu"] = {"runs": step_cpu(audio), "load_avg_1m": [round(load0, 2),

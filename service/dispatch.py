@@ -10,10 +10,11 @@ the broker answers. A duplicate message is harmless: claims refuse running and f
 from __future__ import annotations
 
 import logging
+from typing import cast
 
 from celery import Celery
 from kombu.exceptions import KombuError
-from sqlalchemy import update
+from sqlalchemy import CursorResult, update
 
 from service.registry.db import Registry
 from service.registry.jobs import UNPUBLISHED
@@ -56,8 +57,8 @@ def enqueue(celery: Celery, job: Job, registry: Registry | None = None) -> bool:
 def mark_unpublished(registry: Registry, job_id: str, reason: str) -> None:
     """Flag a still-queued job as not on the broker (``progress.stage`` ``unpublished``) and log why."""
     with registry.session() as s:
-        res = s.execute(update(Job).where(Job.id == job_id, Job.status == JobStatus.queued.value)
-                        .values(progress_stage=UNPUBLISHED, updated_at=utcnow()))
+        res = cast(CursorResult, s.execute(update(Job).where(Job.id == job_id, Job.status == JobStatus.queued.value)
+                                           .values(progress_stage=UNPUBLISHED, updated_at=utcnow())))
         if res.rowcount == 1:
             s.add(JobLog(job_id=job_id, level="warning",
                          message=f"the broker could not be reached ({reason[:300]}); the job stays queued "

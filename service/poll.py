@@ -23,6 +23,7 @@ import hashlib
 import logging
 import re
 from dataclasses import dataclass
+from typing import TypeGuard
 
 from fastapi.security.utils import get_authorization_scheme_param
 from sqlalchemy import bindparam, func, select
@@ -145,7 +146,7 @@ class JobReader:
             conn.close()  # back to the pool (rolled back)
 
 
-def visible(row: JobRow | None, principal: Principal) -> bool:
+def visible(row: JobRow | None, principal: Principal) -> TypeGuard[JobRow]:
     """Whether ``principal`` may see the job (its tenant's, or any for admins)."""
     return row is not None and (principal.is_admin or row.tenant_id == principal.tenant_id)
 

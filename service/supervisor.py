@@ -133,7 +133,7 @@ class WorkerSupervisor:
     """Keeps one worker subprocess running. ``spawn`` starts it (in its own session); ``on_exit(pid)``
     is called after an unexpected exit, before the restart."""
 
-    def __init__(self, spawn: Callable[[], subprocess.Popen], on_exit: Callable[[int], None] | None = None,
+    def __init__(self, spawn: Callable[[], subprocess.Popen], on_exit: Callable[[int], object] | None = None,
                  backoff_min_s: float = 1.0, backoff_max_s: float = 30.0, stable_after_s: float = 60.0,
                  stop_timeout_s: float = 20.0, poll_s: float = 0.2, state_file: Path | None = None) -> None:
         self.spawn = spawn

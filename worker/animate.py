@@ -40,6 +40,7 @@ def run_animate(run: JobRun) -> None:
 
             audio = synthesize(inp["text"], voice=inp.get("voice", "en-us"))
         else:
+            assert audio_art is not None
             local = work / ("input" + audio_art.filename[audio_art.filename.rfind("."):])
             ctx.storage.download_to(audio_art.storage_key, local)
             audio = load_audio(local)
@@ -88,6 +89,7 @@ def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: i
 def _register(run: JobRun, anim, fmt: str, path, prefix: str, name_suffix: str) -> Artifact:
     """Store one output file and describe it as an artifact of the job (format ``fmt``)."""
     ctx, job = run.ctx, run.job
+    assert job is not None
     art_id = new_id("art")
     ext = path.suffix
     key = f"{prefix}/{art_id}{ext}"

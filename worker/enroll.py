@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import func, select
 
@@ -77,7 +78,7 @@ def run_enroll(run: JobRun) -> None:
         subject.quality = dict(result.quality)
         subject.error = None
         subject.current_style_version_id = sv_id
-    output = {"subject_id": job.subject_id, "style_version_id": sv_id, "version": version,
+    output: dict[str, Any] = {"subject_id": job.subject_id, "style_version_id": sv_id, "version": version,
               "metrics": result.metrics, "quality": result.quality, "preview_artifact_id": preview_id,
               "preview_url": f"/v1/artifacts/{preview_id}" if preview_id else None, "artifacts": []}
     if preview_error:
@@ -96,6 +97,7 @@ def _tracked_recording(run: JobRun, video: Path, work: Path) -> Path:
     import json
 
     ctx, job = run.ctx, run.job
+    assert job is not None
     key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/recordings/{job.id}"
     folder = work / "recording"
     if ctx.storage.exists(f"{key}/{COMPLETE_MARKER}"):
@@ -137,6 +139,7 @@ def _preview(run: JobRun, sv_id: str, result) -> str:
     from worker.tts import REFERENCE_SENTENCE, synthesize
 
     ctx, job = run.ctx, run.job
+    assert job is not None
     audio = synthesize(REFERENCE_SENTENCE)
     anim = pipeline.animate(audio, result.checkpoint_dir, result.style_code)
     run.progress("preview", 0.3)

@@ -69,15 +69,15 @@ class HeartbeatStep(bootsteps.StartStopStep):
 
     def start(self, worker) -> None:
         settings = worker.app.psfa_settings
-        self.registry = Registry(settings.resolved_database_url)
+        registry = self.registry = Registry(settings.resolved_database_url)
         queues = sorted(worker.app.amqp.queues.consume_from or worker.app.amqp.queues)
         self._stop.clear()
 
         def loop() -> None:
             while True:
                 try:
-                    beat(self.registry, worker.hostname, queues, pool_pids(worker))
-                    lost = requeue_lost(self.registry, worker.app, settings.queued_resend_s)
+                    beat(registry, worker.hostname, queues, pool_pids(worker))
+                    lost = requeue_lost(registry, worker.app, settings.queued_resend_s)
                     if lost:
                         log.warning("requeued jobs of lost workers or published missing messages: %s",
                                     ", ".join(lost))

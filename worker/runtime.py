@@ -11,7 +11,7 @@ import logging
 import shutil
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -134,7 +134,7 @@ class JobRun:
         shutil.rmtree(self.ctx.work_root / self.job_id, ignore_errors=True)
 
     # finishing --------------------------------------------------------------------------------
-    def succeed(self, output: dict, artifacts: list[Artifact] = ()) -> bool:
+    def succeed(self, output: dict, artifacts: Sequence[Artifact] = ()) -> bool:
         """Register the artifacts and mark success in one transaction: a job's outputs become visible
         together with its ``succeeded`` state, never before."""
         with self.ctx.registry.session() as s:

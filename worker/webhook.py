@@ -103,6 +103,8 @@ def deliver(ctx: WorkerContext, delivery_id: str) -> DeliveryResult:
         retryable = code is None or code >= 500 or code in (408, 429)
     with ctx.registry.session() as s:
         row = s.get(WebhookDelivery, delivery_id)
+        if row is None:  # deleted during the attempt (its tenant, say)
+            return DeliveryResult("missing")
         row.attempts, row.last_status_code, row.last_error = attempt, code, error
         if code is not None and 200 <= code < 300:
             row.status, row.delivered_at = "delivered", utcnow()

@@ -71,7 +71,7 @@ class LogMelConfig:
     (frames above the silence level), which removes a voice's and a channel's fixed spectral tilt."""
 
 
-def _hz_to_mel(f: np.ndarray) -> np.ndarray:
+def _hz_to_mel(f: np.ndarray | float) -> np.ndarray:
     return 2595.0 * np.log10(1.0 + np.asarray(f, dtype=np.float64) / 700.0)
 
 

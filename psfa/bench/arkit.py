@@ -27,6 +27,7 @@ import statistics
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -180,7 +181,7 @@ def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
     gap = topology.lip_gap(anim.vertices())
     data_face = np.linalg.norm(rec.displacements[:, topology.regions["face"]], axis=-1).mean()
     data_lips = np.linalg.norm(rec.displacements[:, topology.regions["lips"]], axis=-1).mean()
-    out = {"frames": int(anim.num_frames),
+    out: dict[str, Any] = {"frames": int(anim.num_frames),
            "jawopen_lip_gap_correlation": round(pearson(w[:, INDEX["jawOpen"]], gap), 4),
            "residual_face_mm": round(float(track.fit.residual_face_mm.mean()), 3),
            "residual_lips_mm": round(float(track.fit.residual_lips_mm.mean()), 3),
@@ -243,6 +244,7 @@ def run(out_dir: Path | str, quick: bool = False, config: ArkitBenchConfig | Non
         results["notes"].append("shared data absent: no round trip and no real clips")
         _write(out_dir, results)
         return results
+    assert shared is not None  # the face was read from it
     results["round_trip"] = round_trip(face, topology, cfg)
     clips = {}
     for stem in cfg.clips:

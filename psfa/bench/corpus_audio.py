@@ -23,6 +23,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ from psfa.topology import get_topology
 log = logging.getLogger(__name__)
 
 
-def _median_time(fn, repeats: int) -> tuple[float, object]:
+def _median_time(fn, repeats: int) -> tuple[float, Any]:
     times, out = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -69,6 +70,7 @@ def bench_synthesis(work: Path, quick: bool) -> dict:
         t0 = time.perf_counter()
         corpus = synthesize_corpus(work / f"synth{k}", cfg)
         runs.append(time.perf_counter() - t0)
+    assert corpus is not None  # repeats >= 1
     return {"subjects": cfg.subjects, "sentences": cfg.sentences, "clips": len(corpus),
             "audio_minutes": round(corpus.minutes, 2), "seconds_median": round(statistics.median(runs), 2),
             "seconds_runs": [round(r, 2) for r in runs], "target_seconds": 120, "corpus": str(corpus.root)}
@@ -92,7 +94,7 @@ def bench_features(quick: bool, speech) -> dict:
     t0 = time.perf_counter()
     alignments = [ph.align(a, t) for a, t in zip(audios, texts)]
     t_align = time.perf_counter() - t0
-    errors = []
+    errors: list[float] = []
     for utt, al in zip(utts, alignments):
         ours = [s for n, s, _ in al if n in ("P", "B", "M")]
         truth = [p.start for p in utt.phonemes if p.name in ("p", "b", "m")]

@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +46,7 @@ from psfa.inference.offset import correct_offset
 from psfa.pipeline import default_base_model, enroll
 from psfa.render import render_mp4
 from psfa.settings import get_settings
+from psfa.tracking.recording import Recording
 from psfa.training.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
@@ -108,7 +110,7 @@ def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = P
 
 @dataclass
 class _Validation:
-    rec: object
+    rec: Recording
     audio: np.ndarray
     """The clip's audio with its own A/V offset corrected (when the estimate is trusted)."""
     offset: dict
@@ -213,9 +215,10 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                 vals[person.subject_id] = _validation(person, cache, topology, reference)
             enrolled[bname][person.subject_id] = (ck, style, info)
     rng = np.random.default_rng(0)
+    assert topology is not None  # set by the first enrolment
     for person in persons:
         v = vals[person.subject_id]
-        entry = {"name": person.name, "subject": person.subject_id, "kind": person.kind, "note": person.note,
+        entry: dict[str, Any] = {"name": person.name, "subject": person.subject_id, "kind": person.kind, "note": person.note,
                  "language": person.language, "train": [s.label for s in person.train],
                  "val": [s.label for s in person.val], "val_seconds": round(sum(x.rec.seconds for x in v), 2),
                  "bilabial_segments": sum(len(x.spans) for x in v), "val_offset": [x.offset for x in v],

@@ -17,6 +17,7 @@ import statistics
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -57,7 +58,7 @@ def parameter_counts(topology) -> dict:
     for name in ("paper", "fast", "tiny"):
         m = build_model(get_preset(name).model, topology.template, topology.triangles)
         out[name] = {"total": sum(p.numel() for p in m.parameters()),
-                     **{k: sum(p.numel() for p in mod.parameters()) for k, mod in
+                     **{k: sum(p.numel() for p in mod.parameters()) if mod is not None else 0 for k, mod in
                         [("audio_encoder", m.audio_encoder),
                          ("content_encoder", m.decomposition.content_encoder),
                          ("style_encoder", m.decomposition.style_encoder),
@@ -70,7 +71,7 @@ def inference_rtf(topology, seconds: float, repeats: int) -> dict:
     """Network time only (audio windows -> displacements), whole sequence, random weights."""
     frames = int(seconds * 25)
     rng = np.random.default_rng(0)
-    out = {}
+    out: dict[str, Any] = {}
     for name in ("paper", "fast"):
         model = build_model(get_preset(name).model, topology.template, topology.triangles).eval()
         win = rng.standard_normal((frames, 16, model.config.audio.feature_dim)).astype(np.float32)
@@ -176,7 +177,7 @@ def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> d
     for s in train_corpus.subjects:
         longest = max(train_corpus.clips_of(s), key=lambda c: c.frames)
         styles[s] = extract_style(model, train_corpus.load(longest.id).displacements)
-    rows = {"swap_audio": [], "swap_audio_lips": [], "swap_content": [], "self_audio": []}
+    rows: dict[str, list[float]] = {"swap_audio": [], "swap_audio_lips": [], "swap_content": [], "self_audio": []}
     h = model.history
     for cid in sorted(test_ids):
         clip = corpus.load(cid)
@@ -198,7 +199,7 @@ def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> d
                 pc = model.decomposition.decode(content, torch.as_tensor(styles[q])[None])[0].numpy()
             rows["swap_content"].append(float(np.linalg.norm(pc - gt, axis=-1)[:, face].mean()))
     # how far apart the styles are: error of predicting the other style by the clip itself
-    ref = {"unchanged_clip": [], "unchanged_clip_lips": [], "zero_motion": [], "zero_motion_lips": []}
+    ref: dict[str, list[float]] = {"unchanged_clip": [], "unchanged_clip_lips": [], "zero_motion": [], "zero_motion_lips": []}
     for cid in sorted(test_ids):
         clip = corpus.load(cid)
         for q in train_corpus.subjects:
@@ -277,8 +278,8 @@ def run_swap(out_dir: Path, work: Path, seeds: tuple[int, ...], steps: int, pres
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results = {"machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-               f"style_swap_{steps:04d}_steps": style_swap_benchmark(Path(work), False, variants, steps, preset,
+    results: dict[str, Any] = {"machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+                               f"style_swap_{steps:04d}_steps": style_swap_benchmark(Path(work), False, variants, steps, preset,
                                                                       seeds=seeds)}
     results["seconds"] = round(time.perf_counter() - t0, 1)
     results["machine_after"] = _machine()
@@ -422,7 +423,7 @@ def write_report(results: dict, path: Path) -> None:
             lines.append(f"| {k} | {_fmt(r.get('swap_audio_mm'), 4)}{sd} | {_fmt(r.get('swap_audio_lips_mm'), 4)}{sd_l} | "
                          f"{_fmt(r.get('swap_content_mm'), 4)} | {_fmt(r.get('self_audio_mm'), 4)} | "
                          f"{_fmt(r.get('final_loss'), 2)} | {r.get('train_seconds')} | {won} |")
-        first = next((r for k, r in s.items() if k != "protocol"), {})
+        first: dict = next((r for k, r in s.items() if k != "protocol"), {})
         lines += ["", f"References: the clip left in its own style scores {_fmt(first.get('reference_unchanged_clip_mm'), 4)} mm "
                   f"(lips {_fmt(first.get('reference_unchanged_clip_lips_mm'), 4)}); predicting no motion at all scores "
                   f"{_fmt(first.get('reference_zero_motion_mm'), 4)} mm (lips {_fmt(first.get('reference_zero_motion_lips_mm'), 4)}).", ""]

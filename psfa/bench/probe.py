@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +57,7 @@ class ProbeData:
 
 
 def collect(corpora: list[Corpus], featurizer_name: str, cfg: ProbeConfig,
-            train_only: list[Corpus] = ()) -> ProbeData:
+            train_only: Sequence[Corpus] = ()) -> ProbeData:
     """Windows and lip targets of every clip; ``train_only`` corpora (e.g. synthetic) are never tested on."""
     feat = get_featurizer(featurizer_name)
     rng = np.random.default_rng(cfg.seed)
@@ -94,7 +96,9 @@ def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
     rng = np.random.default_rng(cfg.seed)
     order = list(rng.permutation(persons))
     folds = [set(order[k::cfg.folds]) for k in range(cfg.folds)]
-    corrs, noisy_corrs, amps, sse, sst = [], [], [], 0.0, 0.0
+    corrs: list[float] = []
+    noisy_corrs: list[float] = []
+    amps, sse, sst = [], 0.0, 0.0
     for held in folds:
         tr = [k for k, p in enumerate(data.persons) if p not in held]
         te = [k for k, p in enumerate(data.persons) if p in held and not data.train_only[k]]
@@ -120,13 +124,13 @@ def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
             "lip_r2": 1.0 - sse / sst if sst else None, "clips": len(corrs), "persons": len(persons)}
 
 
-def run_probe(corpora: list[Corpus], cfg: ProbeConfig = ProbeConfig(), train_only: list[Corpus] = ()) -> dict:
+def run_probe(corpora: list[Corpus], cfg: ProbeConfig = ProbeConfig(), train_only: Sequence[Corpus] = ()) -> dict:
     """Probe every featurizer of ``cfg``; ``train_only`` corpora join every training fold only."""
     def describe(c: Corpus, role: str) -> dict:
         return {"path": str(c.root), "role": role, "clips": len(c), "subjects": len(c.subjects),
                 "minutes": round(c.minutes, 2)}
 
-    results = {"config": asdict(cfg), "corpora": [describe(c, "folds") for c in corpora] +
+    results: dict[str, Any] = {"config": asdict(cfg), "corpora": [describe(c, "folds") for c in corpora] +
                [describe(c, "train only") for c in train_only], "featurizers": {}}
     for name in cfg.featurizers:
         t0 = time.perf_counter()

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -277,9 +278,9 @@ def run_person(person: Person, cfg: RealQualityConfig, work_dir: Path, out_dir: 
     video = _side_by_side(variants, val_recs, topology, cfg, out_dir / f"{stem}_side_by_side.mp4")
     if video:
         files["video"] = video
-    for v in variants.values():
-        v.pop("_preds")
-        v.pop("_gaps")
+    for entry in variants.values():
+        entry.pop("_preds")
+        entry.pop("_gaps")
     return {
         "name": person.name, "subject": person.subject_id,
         "train": [s.label for s in person.train], "val": [s.label for s in person.val],
@@ -298,7 +299,8 @@ def _style_plot(trained: dict[str, TrainedVariant], person: Person, corpus: Corp
     if name is None:
         return None
     v = trained[name]
-    codes, labels = [], []
+    codes: list[Any] = []  # E_S codes (has_encoder: never None)
+    labels: list[str] = []
     for info in corpus.infos:
         codes.append(style_code_of(v, corpus.load(info.id).displacements))
         labels.append(f"{person.subject_id} (train)")

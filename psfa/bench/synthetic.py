@@ -96,7 +96,8 @@ def evaluate_variant(variant: TrainedVariant, split: SyntheticSplit, topology) -
     held = split.heldout
     clips = {i.id: held.load(i.id) for i in held.infos}
     windows = {cid: clip_windows(held, cid, feat, c.num_frames) for cid, c in clips.items()}
-    own, per_subject = [], {}
+    own: list = []
+    per_subject: dict[str, list] = {}
     pred_gaps, gt_gaps, spans, curves = [], [], [], {}
     for cid, clip in clips.items():
         pred = audio_driven(variant, clip.subject, windows[cid], feat.silence)

@@ -16,6 +16,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -116,8 +117,9 @@ def still_jitter(work: Path, frames: int) -> dict:
     path = _write_video(work / "still.mp4", seq.frames, frames / 25.0)
     topo = get_topology()
     out = {}
-    for name, kw in {"default": {}, "no_smoothing": {"smoothing": "none"},
-                     "no_warmup_no_smoothing": {"smoothing": "none", "warmup_passes": 0}}.items():
+    configs: dict[str, dict[str, Any]] = {"default": {}, "no_smoothing": {"smoothing": "none"},
+                                          "no_warmup_no_smoothing": {"smoothing": "none", "warmup_passes": 0}}
+    for name, kw in configs.items():
         rec = track(path, config=TrackConfig(min_seconds=0.5, **kw))
         d = rec.displacements
         out[name] = {"jitter_stable_mm": round(jitter_mm(d, topo.regions["stable"]), 4),

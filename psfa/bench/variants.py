@@ -11,6 +11,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +23,7 @@ from psfa.data.corpus import Corpus
 from psfa.data.features import corpus_features
 from psfa.inference.generate import generate
 from psfa.inference.style import extract_style
-from psfa.training.checkpoint import load_checkpoint
+from psfa.training.checkpoint import Checkpoint, load_checkpoint
 from psfa.training.loop import train
 from psfa.training.presets import TrainConfig, apply_ablation, get_preset
 
@@ -50,7 +51,7 @@ class TrainedVariant:
     """One trained variant: its checkpoint(s), style codes per subject and training statistics."""
 
     name: str
-    checkpoints: dict[str, object]
+    checkpoints: dict[str, Checkpoint]
     """subject -> Checkpoint (baseline), or ``{"*": Checkpoint}`` (one shared model)."""
     styles: dict[str, np.ndarray] = field(default_factory=dict)
     train: dict = field(default_factory=dict)
@@ -98,10 +99,10 @@ def train_variant(variant: str, budget: TrainBudget, corpora: list[Corpus], subj
             res = train(cfg, own, out_dir / subject, subjects=[subject], identity=identity, device=device)
             cks[subject] = load_checkpoint(res.checkpoint_dir)
             stats.append(res)
-        info = {"models": len(stats), "steps": sum(r.steps for r in stats),
-                "seconds": round(sum(r.seconds for r in stats), 2),
-                "windows_per_second": round(float(np.mean([r.windows_per_second for r in stats])), 2),
-                "final_loss": float(np.mean([r.metrics.get("loss_total", np.nan) for r in stats]))}
+        info: dict[str, Any] = {"models": len(stats), "steps": sum(r.steps for r in stats),
+                                "seconds": round(sum(r.seconds for r in stats), 2),
+                                "windows_per_second": round(float(np.mean([r.windows_per_second for r in stats])), 2),
+                                "final_loss": float(np.mean([r.metrics.get("loss_total", np.nan) for r in stats]))}
         log.info("trained %s: %d models in %.0f s", variant, len(stats), time.perf_counter() - t0)
         return TrainedVariant(variant, cks, {}, info)
     cfg = variant_config(variant, budget)

@@ -319,7 +319,7 @@ def run_speed(args: argparse.Namespace) -> int:
 
 
 def _progress_bar():
-    state = {"stage": None}
+    state: dict[str, str | None] = {"stage": None}
 
     def report(stage: str, fraction: float) -> None:
         if not sys.stderr.isatty():

@@ -29,8 +29,8 @@ def dtw_path(a: np.ndarray, b: np.ndarray, band: float | None = None) -> np.ndar
     n, m = len(a), len(b)
     cost = np.sqrt(np.maximum((a * a).sum(1)[:, None] + (b * b).sum(1)[None] - 2.0 * a @ b.T, 0.0))
     if band is not None:
-        i = np.arange(n)[:, None] * (m - 1) / max(n - 1, 1)
-        cost = np.where(np.abs(np.arange(m)[None] - i) > band * max(n, m), np.inf, cost)
+        diagonal = np.arange(n)[:, None] * (m - 1) / max(n - 1, 1)
+        cost = np.where(np.abs(np.arange(m)[None] - diagonal) > band * max(n, m), np.inf, cost)
     acc = np.empty((n, m))
     acc[0] = np.cumsum(cost[0])
     for i in range(1, n):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -59,7 +60,8 @@ class PairBatch:
     closed_tj: torch.Tensor | None = None
 
     def to(self, device: torch.device | str) -> PairBatch:
-        return PairBatch(**{k: v.to(device) if v is not None else None for k, v in vars(self).items()})
+        moved: dict[str, Any] = {k: v.to(device) if v is not None else None for k, v in vars(self).items()}
+        return PairBatch(**moved)
 
 
 class PairSampler:
@@ -175,6 +177,7 @@ class PairSampler:
         if k not in self._closed:
             r = self.refs[k]
             clip = self.corpora[r.corpus].load(r.id)
+            assert self._topology is not None  # loaded with closure_level
             rest = clip.identity if clip.identity is not None else self._topology.template
             gap = self._topology.lip_gap(np.asarray(rest, np.float32)[None] + self.motion(k))
             low, mid = np.percentile(gap, 5), np.median(gap)
@@ -235,5 +238,6 @@ class PairSampler:
             cols = list(zip(*items))
             arrays = [torch.from_numpy(np.ascontiguousarray(np.stack(c), dtype=np.float32)) for c in cols[:6]]
             masks = [torch.from_numpy(np.stack(c)) for c in cols[9:]]
-            yield PairBatch(*arrays, torch.tensor(cols[6], dtype=torch.long), torch.tensor(cols[7], dtype=torch.long),
-                            torch.tensor(cols[8], dtype=torch.bool), *masks)
+            fields = [*arrays, torch.tensor(cols[6], dtype=torch.long), torch.tensor(cols[7], dtype=torch.long),
+                      torch.tensor(cols[8], dtype=torch.bool), *masks]
+            yield PairBatch(*fields)

@@ -25,6 +25,7 @@ import logging
 import pickle
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,7 +54,7 @@ class _SafeUnpickler(pickle.Unpickler):
         raise pickle.UnpicklingError(f"refusing to load {module}.{name} from a data pickle")
 
 
-def safe_load_pickle(path: Path) -> object:
+def safe_load_pickle(path: Path) -> Any:
     """Unpickle plain data (dicts, lists, numbers, strings, numpy arrays) only; Python 2 pickles too."""
     with open(path, "rb") as f:
         return _SafeUnpickler(io.BytesIO(f.read()), encoding="latin1").load()
@@ -81,10 +82,10 @@ def _sequences(root: Path) -> tuple[dict, Callable[[str, str], tuple[np.ndarray,
             a = audio[subject][seq]
             return np.asarray(verts[rows], np.float32), np.asarray(a["audio"]), int(a["sample_rate"])
 
-        listing = {s: sorted(seqs) for s, seqs in index.items()}
+        listing: dict[str, list[str]] = {s: sorted(seqs) for s, seqs in index.items()}
         return listing, read
     if (root / "vertices_npy").is_dir():
-        listing: dict[str, list[str]] = {}
+        listing = {}
         for path in sorted((root / "vertices_npy").glob("*.npy")):
             subject, _, seq = path.stem.rpartition("_")
             if subject:

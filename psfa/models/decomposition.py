@@ -35,6 +35,8 @@ class DecompositionConfig:
 class DecompositionNetwork(nn.Module):
     """E_S, E_C and D over displacements in mm (encoders see ``y / motion_scale``)."""
 
+    motion_scale: torch.Tensor  # buffer
+
     def __init__(self, config: DecompositionConfig, hierarchy: MeshHierarchy) -> None:
         super().__init__()
         if config.style_mode not in STYLE_MODES:

@@ -28,6 +28,8 @@ class SpiralEncoderConfig:
 class SpiralConv(nn.Module):
     """``(B, N, C_in) -> (B, N, C_out)`` spiral convolution on one mesh level."""
 
+    spirals: torch.Tensor  # buffer
+
     def __init__(self, in_channels: int, out_channels: int, spirals: torch.Tensor) -> None:
         super().__init__()
         self.register_buffer("spirals", spirals.long().reshape(-1).clone(), persistent=True)

@@ -213,7 +213,8 @@ class FaceRenderer:
 
     def __init__(self, identity: np.ndarray, triangles: np.ndarray, config: RenderConfig | None = None) -> None:
         self.config = cfg = config or RenderConfig()
-        self._ctx = gl.EglContext()
+        ctx = gl.EglContext()
+        self._ctx: gl.EglContext | None = ctx  # None once closed
         from OpenGL import GL
 
         self._GL = GL
@@ -226,7 +227,7 @@ class FaceRenderer:
             self._fb = gl.Framebuffer(cfg.size, cfg.size, cfg.samples)
             self._prog = gl.compile_program(_VERTEX_SHADER, _FRAGMENT_SHADER)
         except Exception:
-            self._ctx.delete()
+            ctx.delete()
             raise
         self._vao = int(GL.glGenVertexArrays(1))
         GL.glBindVertexArray(self._vao)
@@ -270,6 +271,8 @@ class FaceRenderer:
             d[:, 3:6] = self._normals(v)[self._corners]
         if colors is not None:
             d[:, 6:9] = np.asarray(colors, np.float32)[self._corners]
+        if self._ctx is None:
+            raise RuntimeError("the renderer is closed")
         self._ctx.make_current()
         self._fb.bind()
         GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self._vbo)

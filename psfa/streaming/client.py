@@ -14,6 +14,7 @@ import bisect
 import json
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,7 @@ async def stream_audio(url: str, key: str, audio: np.ndarray, subject_id: str | 
 
     pcm = (np.clip(audio, -1.0, 1.0) * 32767).astype("<i2")
     chunk = max(1, int(16000 * chunk_ms / 1000.0))
-    start_msg = {"type": "start", "dtype": dtype,
+    start_msg: dict[str, Any] = {"type": "start", "dtype": dtype,
                  **({"subject_id": subject_id} if subject_id else {"style_version_id": style_version_id})}
     if gain_db is not None:
         start_msg["gain_db"] = gain_db

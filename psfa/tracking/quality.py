@@ -91,5 +91,5 @@ def lip_speech_sync(lip_gap: np.ndarray, audio: np.ndarray, fps: float = 25.0, s
     activity = np.sqrt(np.maximum(_moving(g**2, window) - _moving(g, window) ** 2, 0.0))
     envelope = _moving(frame_rms(audio, len(g), fps, sample_rate), window)
     corrs = {lag: _lagged_corr(activity, envelope, lag) for lag in range(-max_lag, max_lag + 1)}
-    best = max(corrs, key=corrs.get)
+    best = max(corrs, key=corrs.__getitem__)
     return {"correlation": round(corrs[best], 3), "lag_frames": int(best), "lag_s": round(best / fps, 3)}

@@ -87,7 +87,7 @@ def warp_frame(image: np.ndarray, points: np.ndarray, triangles: np.ndarray, mov
     h, w = image.shape[:2]
     ids = np.zeros((h, w), np.int32)
     for k, tri in enumerate(triangles):
-        cv2.fillConvexPoly(ids, np.round(moved[tri] * 16).astype(np.int32), k + 1, lineType=cv2.LINE_8, shift=4)
+        cv2.fillConvexPoly(ids, np.round(moved[tri] * 16).astype(np.int32), (k + 1,), lineType=cv2.LINE_8, shift=4)
     aff = _affine_from(points[triangles], moved[triangles])  # dest -> source
     inv_rigid = cv2.invertAffineTransform(rigid)
     all_aff = np.concatenate([inv_rigid[None], aff])

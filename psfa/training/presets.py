@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 from psfa.audio.augment import AugmentConfig
 from psfa.errors import UserError
@@ -90,7 +91,8 @@ class TrainConfig:
         d["motion"] = MotionLossConfig(**d["motion"])
         if d.get("augment") is not None:
             aug = dict(d["augment"])
-            d["augment"] = AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in aug.items()})
+            fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in aug.items()}
+            d["augment"] = AugmentConfig(**fields)
         for key in ("corpus_repeats", "frozen"):  # JSON lists back to the tuples of the dataclass
             if key in d:
                 d[key] = tuple(d[key])

@@ -16,6 +16,7 @@ pass-2 codes for the cycle. One optimiser over everything, nothing detached.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 
@@ -75,7 +76,8 @@ def two_pass_forward(model: JointModel, batch, config: TrainConfig) -> SwapOutpu
     if need_swap:
         codes += [c_i, c_j, a_i, a_j]
         style_in += [s_q, s_p, s_q, s_p]
-    out = dec.decode(_cat(*codes), _cat(*style_in) if dec.has_style else None).split(b)
+    # has_style: the styles (and so style_in) are set
+    out = dec.decode(_cat(*codes), _cat(*cast(list[torch.Tensor], style_in)) if dec.has_style else None).split(b)
     rec_i, rec_j, arec_i, arec_j = out[:4]
     swap_i = swap_j = aswap_i = aswap_j = None
     if need_swap:
@@ -83,9 +85,11 @@ def two_pass_forward(model: JointModel, batch, config: TrainConfig) -> SwapOutpu
 
     p2_i = p2_j = s2_p = s2_q = cyc_i = cyc_j = acyc_i = acyc_j = None
     if two_pass:
+        assert swap_i is not None and swap_j is not None  # two_pass implies need_swap
         p2_i = torch.cat([batch.target_i[:, :h], swap_i], dim=1)  # sentence of i in style q
         p2_j = torch.cat([batch.target_j[:, :h], swap_j], dim=1)  # sentence of j in style p
         styles2 = dec.style(_cat(p2_i, p2_j), subject=_cat(batch.subject_j, batch.subject_i))
+        assert styles2 is not None  # two_pass implies has_style
         s2_q, s2_p = styles2[:b], styles2[b:]
         content2 = dec.content(_cat(p2_i, p2_j))
         c2_i, c2_j = content2[:b], content2[b:]

@@ -47,8 +47,8 @@ def _fmt_time(value: dt.datetime | None) -> str:
     return value.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M:%S") if value else ""
 
 
-def _fmt_size(n: int | None) -> str:
-    n = int(n or 0)
+def _fmt_size(size: int | None) -> str:
+    n: float = int(size or 0)
     for unit in ("B", "KB", "MB", "GB"):
         if n < 1024 or unit == "GB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"

@@ -44,6 +44,7 @@ def page_session(request: Request) -> PageSession | None:
     if check.refused is not None:
         return None
     data, row = check.data, check.key
+    assert data is not None and row is not None  # not refused: both are set
     with registry.session() as s:
         tenant = s.get(Tenant, row.tenant_id)
         principal = Principal(row.tenant_id, row.id, tuple(row.scopes or ()), bool(row.is_admin), "session")

@@ -72,7 +72,7 @@ def _viewer(request: Request, area: str, job_id: str) -> Response:
         return redirect
     page = dq.job_page(request.app.state.registry, job_id, None if area == "admin" else ps.principal.tenant_id)
     glb = next((a for a in page.artifacts if a.kind == "glb"), None) if page is not None else None
-    if glb is None:
+    if page is None or glb is None:
         return _not_found(request, ps, area, f"an animation with a GLB output for job {job_id}")
     audio_id = (page.job.input or {}).get("audio_artifact_id")
     mp4 = next((a for a in page.artifacts if a.kind == "mp4"), None)

@@ -120,7 +120,7 @@ class Registry:
         locked or unreachable."""
         with self.engine.connect() as conn:
             if self.engine.dialect.name == "sqlite":
-                before = conn.exec_driver_sql("PRAGMA busy_timeout").scalar()
+                before = conn.exec_driver_sql("PRAGMA busy_timeout").scalar_one()
                 conn.exec_driver_sql(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
                 try:
                     conn.execute(text(_PROBE_SQL))

@@ -11,9 +11,9 @@ from __future__ import annotations
 import datetime as dt
 import logging
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import func, or_, select, update
+from sqlalchemy import CursorResult, func, or_, select, update
 
 from service.problems import problem_body
 from service.registry.db import Registry
@@ -65,13 +65,13 @@ def claim(registry: Registry, job_id: str, worker: str, lease_s: float) -> Claim
             refused = f"job {job_id} reached its attempt cap"
         else:
             prev_attempts = job.attempts
-            res = s.execute(
+            res = cast(CursorResult, s.execute(
                 update(Job)
                 .where(Job.id == job_id, Job.attempts == prev_attempts, Job.status.notin_(TERMINAL))
                 .values(status=JobStatus.running.value, attempts=prev_attempts + 1, worker=worker,
                         lease_until=now + dt.timedelta(seconds=lease_s),
                         started_at=func.coalesce(Job.started_at, now), updated_at=now)
-            )
+            ))
             if res.rowcount != 1:
                 raise ClaimRefused(f"job {job_id} was claimed concurrently")
             s.add(JobLog(job_id=job_id, message=f"attempt {prev_attempts + 1} started on {worker}"))
@@ -93,8 +93,8 @@ def renew(registry: Registry, job_id: str, worker: str, lease_s: float, stage: s
     if percent is not None:
         values["progress_percent"] = round(float(percent), 2)
     with registry.session() as s:
-        res = s.execute(update(Job).where(Job.id == job_id, Job.worker == worker,
-                                          Job.status == JobStatus.running.value).values(**values))
+        res = cast(CursorResult, s.execute(update(Job).where(Job.id == job_id, Job.worker == worker,
+                                                             Job.status == JobStatus.running.value).values(**values)))
         if res.rowcount != 1:
             return True
         return bool(s.scalar(select(Job.cancel_requested).where(Job.id == job_id)))
@@ -156,10 +156,10 @@ def find_lost(registry: Registry, limit: int = 20) -> list[Job]:
 def mark_requeued(registry: Registry, job: Job) -> bool:
     """Atomically move a lost running job back to queued (exactly one caller wins)."""
     with registry.session() as s:
-        res = s.execute(update(Job).where(Job.id == job.id, Job.status == JobStatus.running.value,
-                                          Job.worker == job.worker, Job.attempts == job.attempts)
-                        .values(status=JobStatus.queued.value, worker=None, lease_until=None,
-                                progress_stage="requeued", updated_at=utcnow()))
+        res = cast(CursorResult, s.execute(update(Job).where(Job.id == job.id, Job.status == JobStatus.running.value,
+                                                             Job.worker == job.worker, Job.attempts == job.attempts)
+                                           .values(status=JobStatus.queued.value, worker=None, lease_until=None,
+                                                   progress_stage="requeued", updated_at=utcnow())))
         if res.rowcount == 1:
             s.add(JobLog(job_id=job.id, level="warning",
                          message=f"worker {job.worker} was lost during attempt {job.attempts}; requeued"))
@@ -188,8 +188,8 @@ def resend_stale_queued(registry: Registry, older_than_s: float | None, limit: i
             values: dict[str, Any] = {"updated_at": utcnow()}
             if job.progress_stage == UNPUBLISHED:
                 values["progress_stage"] = JobStatus.queued.value
-            res = s.execute(update(Job).where(Job.id == job.id, Job.status == JobStatus.queued.value,
-                                              Job.updated_at == job.updated_at).values(**values))
+            res = cast(CursorResult, s.execute(update(Job).where(Job.id == job.id, Job.status == JobStatus.queued.value,
+                                                                 Job.updated_at == job.updated_at).values(**values)))
             if res.rowcount == 1:
                 out.append(job)
     return out

@@ -132,4 +132,4 @@ def retry_job(registry: Registry, job_id: str, tenant_id: str | None = None) -> 
         s.add(JobLog(job_id=new.id, message=f"retry of {old.id}"))
         s.add(JobLog(job_id=old.id, message=f"retried as {new.id}"))
     with registry.session() as s:
-        return s.get(Job, new.id)
+        return s.get_one(Job, new.id)

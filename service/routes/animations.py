@@ -6,7 +6,7 @@ import asyncio
 import json
 import re
 import time
-from typing import Any
+from typing import Any, cast
 
 from fastapi import APIRouter, Depends, Request, Response
 from pydantic import ValidationError
@@ -139,7 +139,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
         if not fields["subject_id"] and not fields["style_version_id"]:
             raise Problem("validation-error", "give subject_id or style_version_id")
         outputs = _outputs(fields["outputs"])
-        webhook = check_webhook_url(fields["webhook"], settings) if fields["webhook"] else None
+        webhook = check_webhook_url(cast(str, fields["webhook"]), settings) if fields["webhook"] else None
         job = await run_in_threadpool(_create_from_upload, audio, fields, outputs, webhook, principal, registry,
                                       storage, settings, key, op)
         if isinstance(job, JobEnvelope):  # a replay

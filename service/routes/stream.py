@@ -33,6 +33,7 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket
 from starlette.concurrency import run_in_threadpool
+from starlette.types import Message
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from psfa.errors import UserError
@@ -69,7 +70,7 @@ def _principal_of(ws: WebSocket) -> Principal:
     auth = ws.headers.get("authorization", "")
     secret = auth[7:].strip() if auth.lower().startswith("bearer ") else ws.headers.get("x-api-key", "").strip()
     if secret:
-        return _key_principal(ws, secret)  # type: ignore[arg-type] - reads only .app, as a Request
+        return _key_principal(ws, secret)
     cookie = ws.cookies.get(SESSION_COOKIE)
     if not cookie:
         raise Problem("unauthorized", "send an API key: Authorization: Bearer psfa_... or X-API-Key")
@@ -80,6 +81,7 @@ def _principal_of(ws: WebSocket) -> Principal:
     check = load_session(ws.app.state.registry, cookie, ws.app.state.settings)
     if check.refused is not None:
         raise Problem("unauthorized", f"the session is not valid ({check.refused}); sign in again")
+    assert check.key is not None  # not refused: the key is set
     return _principal(check.key, "session")
 
 
@@ -239,13 +241,13 @@ async def _receive_text(ws: WebSocket, timeout: float) -> str:
     return msg["text"]
 
 
-async def _receive(ws: WebSocket, timeout: float, task: asyncio.Task) -> dict:
+async def _receive(ws: WebSocket, timeout: float, task: asyncio.Task) -> Message:
     """The next message; a failure of the frame pump surfaces here."""
     recv = asyncio.ensure_future(ws.receive())
     done, _ = await asyncio.wait({recv, task}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
-    if task in done and task.exception() is not None:
+    if task in done and (failure := task.exception()) is not None:
         recv.cancel()
-        raise task.exception()
+        raise failure
     if recv not in done:
         if task in done:  # finished without an end message: cannot happen before end(); wait on
             return await asyncio.wait_for(recv, timeout)

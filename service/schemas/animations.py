@@ -19,7 +19,7 @@ class AnimationTextRequest(BaseModel):
     voice: str = Field(default="en-us", pattern=r"^[A-Za-z0-9_+-]{1,32}$")
     subject_id: str | None = Field(default=None, max_length=40)
     style_version_id: str | None = Field(default=None, max_length=40)
-    outputs: list[OutputFormat] = Field(default_factory=lambda: ["npz"], min_length=1, max_length=6)
+    outputs: list[OutputFormat] = Field(default_factory=lambda: list[OutputFormat](["npz"]), min_length=1, max_length=6)
     webhook: HttpUrl | None = None
 
     @model_validator(mode="after")

@@ -4,13 +4,17 @@ created_at, started_at, completed_at, urls``."""
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 from pydantic import BaseModel, Field
 
 from service.registry.models import Job
 
+if TYPE_CHECKING:
+    from service.poll import JobRow
+
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "canceled"]
+JobKindName = Literal["enroll", "animate"]
 
 
 class Progress(BaseModel):
@@ -33,7 +37,7 @@ class JobUrls(BaseModel):
 
 class JobEnvelope(BaseModel):
     id: str
-    kind: Literal["enroll", "animate"]
+    kind: JobKindName
     status: JobStatusName
     input: dict[str, Any]
     output: dict[str, Any] | None = None
@@ -48,11 +52,11 @@ class JobEnvelope(BaseModel):
     urls: JobUrls
 
     @classmethod
-    def of(cls, job: Job, logs: list[str] | None = None) -> JobEnvelope:
+    def of(cls, job: Job | JobRow, logs: list[str] | None = None) -> JobEnvelope:
         artifacts = {}
         for a in (job.output or {}).get("artifacts", []) if job.status == "succeeded" else []:
             artifacts[a["format"]] = a["url"]
-        return cls(id=job.id, kind=job.kind, status=job.status, input=job.input or {}, output=job.output,
+        return cls(id=job.id, kind=cast(JobKindName, job.kind), status=cast(JobStatusName, job.status), input=job.input or {}, output=job.output,
                    error=job.error, progress=Progress(stage=job.progress_stage,
                                                       percent=min(100.0, max(0.0, job.progress_percent))),
                    logs=list(logs or []), attempts=job.attempts,

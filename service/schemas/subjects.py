@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from pydantic import BaseModel, Field
 
@@ -11,6 +11,7 @@ from service.registry.models import StyleVersion, Subject
 from service.schemas.jobs import JobEnvelope
 
 Preset = Literal["fast", "paper", "tiny"]
+SubjectStatusName = Literal["enrolling", "ready", "failed"]
 
 
 class StyleVersionOut(BaseModel):
@@ -33,7 +34,7 @@ class StyleVersionOut(BaseModel):
 class SubjectOut(BaseModel):
     id: str
     name: str
-    status: Literal["enrolling", "ready", "failed"]
+    status: SubjectStatusName
     preset: str
     quality: dict[str, Any]
     error: dict[str, Any] | None = None
@@ -44,7 +45,7 @@ class SubjectOut(BaseModel):
 
     @classmethod
     def of(cls, s: Subject, versions: list[StyleVersion] | None = None) -> SubjectOut:
-        return cls(id=s.id, name=s.name, status=s.status, preset=s.preset, quality=s.quality or {}, error=s.error,
+        return cls(id=s.id, name=s.name, status=cast(SubjectStatusName, s.status), preset=s.preset, quality=s.quality or {}, error=s.error,
                    current_style_version_id=s.current_style_version_id,
                    style_versions=[StyleVersionOut.of(v) for v in versions or []],
                    created_at=s.created_at, updated_at=s.updated_at)

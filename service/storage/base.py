@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import builtins
 import hashlib
 import io
 import logging
@@ -88,7 +89,7 @@ class Storage(abc.ABC):
         self.put_stream(key, io.BytesIO(b"psfa write probe\n"))
         self.delete_prefix(key)
 
-    def put_dir(self, prefix: str, folder: Path) -> list[StoredObject]:
+    def put_dir(self, prefix: str, folder: Path) -> builtins.list[StoredObject]:
         """Upload every file of ``folder`` under ``prefix/<relative path>``."""
         out = []
         for path in sorted(p for p in folder.rglob("*") if p.is_file()):

@@ -108,7 +108,7 @@ class S3Storage(Storage):
     def size(self, key: str) -> int:
         try:
             return int(self.client.head_object(Bucket=self.bucket, Key=self._key(key))["ContentLength"])
-        except self.client.exceptions.ClientError as e:  # type: ignore[attr-defined]
+        except self.client.exceptions.ClientError as e:
             raise FileNotFoundError(key) from e
 
     def exists(self, key: str) -> bool:

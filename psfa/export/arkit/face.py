@@ -4,11 +4,13 @@ build shapes with: handles -> smoothest displacement field, jaw-weighted rigid m
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 
 import numpy as np
 import scipy.sparse.linalg
+from numpy.typing import ArrayLike
 
 from psfa.export.arkit import mesh as M
 from psfa.topology import Topology, TopologyError
@@ -24,7 +26,7 @@ class Face:
 
     p: np.ndarray
     tri: np.ndarray
-    lap: object
+    lap: scipy.sparse.csr_matrix
     mirror: np.ndarray
     corner_l: int
     corner_r: int
@@ -121,7 +123,7 @@ def jaw_weight(f: Face) -> np.ndarray:
     return np.clip(w, 0.0, 1.0)
 
 
-def field(f: Face, handles: list[tuple[np.ndarray, np.ndarray]], reach: float,
+def field(f: Face, handles: Sequence[tuple[np.ndarray, ArrayLike]], reach: float,
            pinned: np.ndarray | None = None) -> np.ndarray:
     """Smoothest field through the handles, zero beyond ``reach`` mm and on ``pinned`` vertices.
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from psfa.export.arkit.face import Face, field, lip_sets, nearest, rigid, vec
 
@@ -44,7 +45,8 @@ def corner_shape(f: Face, corner: tuple[float, float, float], reach: float,
     if lower_extra is not None:
         lo = np.isin(lips, s["lower"])
         d[lo] += vec(lips[lo], lower_extra, f.side_l(lips[lo]) * f.corner_taper(lips[lo], 2.0))
-    handles = [(lips, d), (np.array([f.corner_r]), np.zeros(3)), (np.array([f.corner_l]), corner)]
+    handles: list[tuple[np.ndarray, ArrayLike]] = [(lips, d), (np.array([f.corner_r]), np.zeros(3)),
+                                                   (np.array([f.corner_l]), corner)]
     return field(f, handles, reach)
 
 

@@ -80,7 +80,8 @@ class ReferenceFace:
 
 
 def _parse_obj(text: str, what: str) -> tuple[np.ndarray, np.ndarray]:
-    verts, faces = [], []
+    verts: list[list[float]] = []
+    faces: list[list[int]] = []
     for line in text.splitlines():
         parts = line.split()
         if not parts:
