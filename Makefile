@@ -8,7 +8,7 @@ SYSSTAMP := $(VENV)/.system-packages
 APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 ffmpeg chromium nodejs
 NODE_TOOLS := tools/node_modules/.installed
 
-.PHONY: up test test-fast install system-packages clean openapi
+.PHONY: up test test-fast lint install system-packages clean openapi
 
 up: install
 	$(PY) -m service
@@ -19,6 +19,11 @@ test: install
 # The inner loop: no browser, no Redis or worker processes, no real clips, nothing slow.
 test-fast: $(STAMP)
 	PSFA_SHARED_DATA=/nonexistent $(PY) -m pytest -q -m "not slow and not browser and not integration" $(PYTEST_ARGS)
+
+# ruff (rules in pyproject.toml) over the tree, mypy over psfa/, service/ and worker/.
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m mypy
 
 install: $(SYSSTAMP) $(STAMP) $(NODE_TOOLS)
 
