@@ -69,19 +69,19 @@ class HeartbeatStep(bootsteps.StartStopStep):
 
     def start(self, worker) -> None:
         settings = worker.app.psfa_settings
-        self.registry = Registry(settings.resolved_database_url)
+        registry = self.registry = Registry(settings.resolved_database_url)
         queues = sorted(worker.app.amqp.queues.consume_from or worker.app.amqp.queues)
         self._stop.clear()
 
         def loop() -> None:
             while True:
                 try:
-                    beat(self.registry, worker.hostname, queues, pool_pids(worker))
-                    lost = requeue_lost(self.registry, worker.app, settings.queued_resend_s)
+                    beat(registry, worker.hostname, queues, pool_pids(worker))
+                    lost = requeue_lost(registry, worker.app, settings.queued_resend_s)
                     if lost:
                         log.warning("requeued jobs of lost workers or published missing messages: %s",
                                     ", ".join(lost))
-                except Exception:  # noqa: BLE001 - keep beating through database hiccups
+                except Exception:  # keep beating through database hiccups
                     log.warning("heartbeat failed", exc_info=True)
                 if self._stop.wait(settings.worker_heartbeat_s):
                     return
@@ -97,6 +97,6 @@ class HeartbeatStep(bootsteps.StartStopStep):
             try:
                 with self.registry.session() as s:
                     s.execute(delete(WorkerHeartbeat).where(WorkerHeartbeat.hostname == worker.hostname))
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.warning("could not remove heartbeat row", exc_info=True)
             self.registry.dispose()

@@ -14,9 +14,10 @@ import logging
 import re
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,7 @@ class Source:
     end_s: float | None = None
 
     @classmethod
-    def parse(cls, text: str) -> "Source":
+    def parse(cls, text: str) -> Source:
         m = _RANGE.match(text)
         if m:
             a, b = float(m["a"]), float(m["b"])
@@ -277,9 +278,9 @@ def run_person(person: Person, cfg: RealQualityConfig, work_dir: Path, out_dir: 
     video = _side_by_side(variants, val_recs, topology, cfg, out_dir / f"{stem}_side_by_side.mp4")
     if video:
         files["video"] = video
-    for v in variants.values():
-        v.pop("_preds")
-        v.pop("_gaps")
+    for entry in variants.values():
+        entry.pop("_preds")
+        entry.pop("_gaps")
     return {
         "name": person.name, "subject": person.subject_id,
         "train": [s.label for s in person.train], "val": [s.label for s in person.val],
@@ -298,7 +299,8 @@ def _style_plot(trained: dict[str, TrainedVariant], person: Person, corpus: Corp
     if name is None:
         return None
     v = trained[name]
-    codes, labels = [], []
+    codes: list[Any] = []  # E_S codes (has_encoder: never None)
+    labels: list[str] = []
     for info in corpus.infos:
         codes.append(style_code_of(v, corpus.load(info.id).displacements))
         labels.append(f"{person.subject_id} (train)")
@@ -321,7 +323,7 @@ def _side_by_side(variants: dict, val_recs: list, topology, cfg: RealQualityConf
                      sample_rate=rec.sample_rate)
     try:
         render_mp4(anim, path, mode="side_by_side", size=cfg.render_size, ground_truth=rec.displacements[:n])
-    except Exception as exc:  # rendering needs EGL; the numbers do not
+    except Exception as exc:  # noqa: BLE001 - rendering needs EGL; the numbers do not
         log.warning("side-by-side video not rendered: %s", exc)
         return None
     return path.name

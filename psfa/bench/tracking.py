@@ -15,8 +15,8 @@ import os
 import statistics
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,7 +46,7 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _timed_track(path: str, config_kw: dict, queue) -> None:  # noqa: ANN001
+def _timed_track(path: str, config_kw: dict, queue) -> None:
     """Child process: track once and report wall and CPU seconds, frames and peak RSS."""
     get_topology()
     base_rss = peak_rss_mb()
@@ -117,8 +117,9 @@ def still_jitter(work: Path, frames: int) -> dict:
     path = _write_video(work / "still.mp4", seq.frames, frames / 25.0)
     topo = get_topology()
     out = {}
-    for name, kw in {"default": {}, "no_smoothing": {"smoothing": "none"},
-                     "no_warmup_no_smoothing": {"smoothing": "none", "warmup_passes": 0}}.items():
+    configs: dict[str, dict[str, Any]] = {"default": {}, "no_smoothing": {"smoothing": "none"},
+                                          "no_warmup_no_smoothing": {"smoothing": "none", "warmup_passes": 0}}
+    for name, kw in configs.items():
         rec = track(path, config=TrackConfig(min_seconds=0.5, **kw))
         d = rec.displacements
         out[name] = {"jitter_stable_mm": round(jitter_mm(d, topo.regions["stable"]), 4),
@@ -228,4 +229,4 @@ if __name__ == "__main__":  # python -m psfa.bench.tracking OUT_DIR [--quick]
     import sys
 
     logging.basicConfig(level=logging.INFO)
-    print(json.dumps(run(Path(sys.argv[1]), quick="--quick" in sys.argv), indent=1))  # noqa: T201
+    print(json.dumps(run(Path(sys.argv[1]), quick="--quick" in sys.argv), indent=1))

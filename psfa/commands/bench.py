@@ -119,8 +119,8 @@ def run_soak(args: argparse.Namespace) -> int:
 
 def run_features(args: argparse.Namespace) -> int:
     from psfa.audio.features import get_featurizer
-    from psfa.bench.probe import ProbeConfig, run_probe
     from psfa.bench.machine import describe, markdown_header
+    from psfa.bench.probe import ProbeConfig, run_probe
     from psfa.bench.report import table, write_markdown, write_results
     from psfa.data.corpus import Corpus, CorpusError
 
@@ -319,7 +319,7 @@ def run_speed(args: argparse.Namespace) -> int:
 
 
 def _progress_bar():
-    state = {"stage": None}
+    state: dict[str, str | None] = {"stage": None}
 
     def report(stage: str, fraction: float) -> None:
         if not sys.stderr.isatty():

@@ -11,8 +11,17 @@ from sqlalchemy import Select, func, select
 from service.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
-from service.registry.models import (TERMINAL, Job, JobLog, JobStatus, StyleVersion, Subject, SubjectStatus,
-                                     WorkerHeartbeat, utcnow)
+from service.registry.models import (
+    TERMINAL,
+    Job,
+    JobLog,
+    JobStatus,
+    StyleVersion,
+    Subject,
+    SubjectStatus,
+    WorkerHeartbeat,
+    utcnow,
+)
 
 
 def job_select(tenant_id: str | None = None, status: str | None = None, kind: str | None = None,
@@ -123,4 +132,4 @@ def retry_job(registry: Registry, job_id: str, tenant_id: str | None = None) -> 
         s.add(JobLog(job_id=new.id, message=f"retry of {old.id}"))
         s.add(JobLog(job_id=old.id, message=f"retried as {new.id}"))
     with registry.session() as s:
-        return s.get(Job, new.id)
+        return s.get_one(Job, new.id)

@@ -6,7 +6,7 @@ import asyncio
 import json
 import re
 import time
-from typing import Any
+from typing import Any, cast
 
 from fastapi import APIRouter, Depends, Request, Response
 from pydantic import ValidationError
@@ -128,7 +128,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
     elif ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
         try:
             form = await request.form(max_files=1, max_fields=20)
-        except Exception as e:  # starlette raises MultiPartException / HTTPException for bad bodies
+        except Exception as e:  # noqa: BLE001 - starlette raises MultiPartException / HTTPException for bad bodies
             raise Problem("bad-request", f"the multipart body cannot be parsed: {e}") from None
         audio = form.get("audio")
         if not isinstance(audio, UploadFile):
@@ -139,7 +139,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
         if not fields["subject_id"] and not fields["style_version_id"]:
             raise Problem("validation-error", "give subject_id or style_version_id")
         outputs = _outputs(fields["outputs"])
-        webhook = check_webhook_url(fields["webhook"], settings) if fields["webhook"] else None
+        webhook = check_webhook_url(cast(str, fields["webhook"]), settings) if fields["webhook"] else None
         job = await run_in_threadpool(_create_from_upload, audio, fields, outputs, webhook, principal, registry,
                                       storage, settings, key, op)
         if isinstance(job, JobEnvelope):  # a replay
@@ -157,7 +157,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
     if running_here is not None and wait:
         try:  # shielded: a timeout or a client gone leaves the job running
             await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(running_here)), wait)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
     envelope = await _replay_job(registry, principal, job.id)
     while wait and envelope.status in ("queued", "running") and time.monotonic() < deadline:

@@ -33,12 +33,13 @@ from typing import Any
 
 from fastapi import APIRouter, WebSocket
 from starlette.concurrency import run_in_threadpool
+from starlette.types import Message
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from psfa.errors import UserError
+from psfa.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
 from service.auth import SESSION_COOKIE, Principal, _key_principal, _principal, load_session
 from service.problems import Problem, problem_body
-from psfa.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +70,7 @@ def _principal_of(ws: WebSocket) -> Principal:
     auth = ws.headers.get("authorization", "")
     secret = auth[7:].strip() if auth.lower().startswith("bearer ") else ws.headers.get("x-api-key", "").strip()
     if secret:
-        return _key_principal(ws, secret)  # type: ignore[arg-type] - reads only .app, as a Request
+        return _key_principal(ws, secret)
     cookie = ws.cookies.get(SESSION_COOKIE)
     if not cookie:
         raise Problem("unauthorized", "send an API key: Authorization: Bearer psfa_... or X-API-Key")
@@ -80,6 +81,7 @@ def _principal_of(ws: WebSocket) -> Principal:
     check = load_session(ws.app.state.registry, cookie, ws.app.state.settings)
     if check.refused is not None:
         raise Problem("unauthorized", f"the session is not valid ({check.refused}); sign in again")
+    assert check.key is not None  # not refused: the key is set
     return _principal(check.key, "session")
 
 
@@ -124,7 +126,7 @@ async def stream(ws: WebSocket) -> None:
         await _fail(ws, e.code, str(e))
     except WebSocketDisconnect:
         log.debug("stream client went away")
-    except Exception:  # noqa: BLE001 - the client gets a clean error, the log the trace
+    except Exception:  # the client gets a clean error, the log the trace
         log.exception("stream failed")
         await _fail(ws, "internal-error", "an unexpected error occurred")
     finally:
@@ -230,7 +232,7 @@ def _start_message(sid: str, style, loaded, session, dtype: str, cfg, mesh: bool
 async def _receive_text(ws: WebSocket, timeout: float) -> str:
     try:
         msg = await asyncio.wait_for(ws.receive(), timeout)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         raise StreamError("stream-idle", f"send the start message within {timeout:g} s") from None
     if msg["type"] == "websocket.disconnect":
         raise WebSocketDisconnect(msg.get("code", 1000))
@@ -239,13 +241,13 @@ async def _receive_text(ws: WebSocket, timeout: float) -> str:
     return msg["text"]
 
 
-async def _receive(ws: WebSocket, timeout: float, task: asyncio.Task) -> dict:
+async def _receive(ws: WebSocket, timeout: float, task: asyncio.Task) -> Message:
     """The next message; a failure of the frame pump surfaces here."""
     recv = asyncio.ensure_future(ws.receive())
     done, _ = await asyncio.wait({recv, task}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
-    if task in done and task.exception() is not None:
+    if task in done and (failure := task.exception()) is not None:
         recv.cancel()
-        raise task.exception()
+        raise failure
     if recv not in done:
         if task in done:  # finished without an end message: cannot happen before end(); wait on
             return await asyncio.wait_for(recv, timeout)

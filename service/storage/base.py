@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import builtins
 import hashlib
 import io
 import logging
@@ -78,7 +79,7 @@ class Storage(abc.ABC):
         the error being handled."""
         try:
             self.delete_prefix(prefix)
-        except Exception:  # noqa: BLE001 - best effort by design
+        except Exception:  # best effort by design
             log.warning("could not delete %s from the artifact store", prefix, exc_info=True)
 
     def probe_write(self) -> None:
@@ -88,7 +89,7 @@ class Storage(abc.ABC):
         self.put_stream(key, io.BytesIO(b"psfa write probe\n"))
         self.delete_prefix(key)
 
-    def put_dir(self, prefix: str, folder: Path) -> list[StoredObject]:
+    def put_dir(self, prefix: str, folder: Path) -> builtins.list[StoredObject]:
         """Upload every file of ``folder`` under ``prefix/<relative path>``."""
         out = []
         for path in sorted(p for p in folder.rglob("*") if p.is_file()):
@@ -115,7 +116,7 @@ class Storage(abc.ABC):
         return folder
 
 
-def hashing_chunks(stream: BinaryIO, limit: int | None, digest: "hashlib._Hash") -> Iterator[bytes]:
+def hashing_chunks(stream: BinaryIO, limit: int | None, digest: hashlib._Hash) -> Iterator[bytes]:
     """Read ``stream`` in chunks, update ``digest``, raise TooLarge past ``limit`` bytes."""
     total = 0
     while True:
