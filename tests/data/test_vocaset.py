@@ -40,9 +40,11 @@ def _write_release(root, rng) -> dict:
 
 
 def test_vocaset_release_layout(tmp_path) -> None:
-    _write_release(tmp_path / "voca", np.random.default_rng(0))
+    truth = _write_release(tmp_path / "voca", np.random.default_rng(0))
     corpus = load_vocaset(tmp_path / "voca", tmp_path / "corpus", same_name_same_sentence=True)
     assert corpus.topology == "flame5023" and len(corpus) == 4 and len(corpus.subjects) == 2
+    for (subject, sentence), frames_60 in truth.items():  # every sequence, resampled 60 -> 25 fps
+        assert corpus.load(f"{subject}__{sentence}").num_frames == frames_60 * 25 // 60  # whole 25 fps frames
     clip = corpus.load("FaceTalk_170725_00137_TA__sentence02")
     assert clip.displacements.shape == (int(1.5 * 25), N, 3)  # 60 -> 25 fps
     t = np.arange(clip.num_frames) / 25.0
