@@ -94,7 +94,7 @@ class SpeedConfig:
     repeats: int = 3
     chunk: int = 20
     presets: tuple[str, ...] = ("fast", "paper")
-    topics: tuple[str, ...] = ("corpus_audio", "outputs", "tracking", "service", "method")
+    topics: tuple[str, ...] = ("corpus_audio", "outputs", "tracking", "service", "method", "train_profile")
     """Per-topic benchmarks (``psfa/bench/<topic>.py``) to run and merge."""
     deadline_s: float | None = None
     """Start no further per-topic suite once the run has taken this long (CI's time limit)."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
 import time
 from dataclasses import dataclass, replace
@@ -27,6 +28,7 @@ from psfa.bench.machine import describe, markdown_header
 from psfa.bench.report import table, write_markdown, write_results
 from psfa.data.corpus import Corpus
 from psfa.data.synth import make_corpus
+from psfa.models.dropout import use_torch_dropout
 from psfa.topology import get_topology
 from psfa.training.loop import initial_model, make_sampler
 from psfa.training.presets import BASE_FEATURE_DIM, BASE_FEATURIZER, get_preset
@@ -34,32 +36,46 @@ from psfa.training.step import train_step
 
 log = logging.getLogger(__name__)
 
-#: Operator-name fragments per category, first match wins (names as the profiler reports them).
-CATEGORIES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("optimizer (Adam)", ("_foreach_", "adam", "optimizer.")),
-    ("matmul / conv", ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::matmul",
-                       "convolution", "aten::linear", "mkldnn", "aten::_nnpack")),
-    ("spiral / index gather", ("aten::index", "aten::gather", "aten::scatter", "aten::embedding",
-                               "aten::take", "aten::index_select", "aten::index_add", "aten::index_put")),
-    ("dropout", ("dropout", "bernoulli")),
-    ("normalisation", ("norm",)),
-    ("copies / layout", ("aten::copy_", "aten::clone", "aten::contiguous", "aten::cat", "aten::stack",
-                         "aten::to", "aten::_to_copy", "aten::empty", "aten::zeros", "aten::fill_",
-                         "aten::zero_", "aten::permute", "aten::transpose", "aten::reshape", "aten::view",
-                         "aten::expand", "aten::narrow", "aten::slice", "aten::select", "aten::unsqueeze",
-                         "aten::squeeze", "aten::as_strided", "aten::t", "aten::flip", "aten::pad",
-                         "aten::constant_pad", "aten::new_", "aten::resize_", "aten::split", "aten::unbind")),
-    ("reductions", ("aten::sum", "aten::mean", "aten::var", "aten::std", "aten::max", "aten::min",
-                    "aten::amax", "aten::norm", "aten::linalg_vector_norm", "aten::cumsum")),
-    ("element-wise", ("aten::add", "aten::sub", "aten::mul", "aten::div", "aten::relu", "aten::gelu",
-                      "aten::tanh", "aten::sigmoid", "aten::pow", "aten::sqrt", "aten::rsqrt", "aten::exp",
-                      "aten::log", "aten::abs", "aten::neg", "aten::elu", "aten::leaky_relu", "aten::silu",
-                      "aten::where", "aten::clamp", "aten::threshold", "aten::softmax", "aten::_softmax",
-                      "aten::mse", "aten::square", "aten::maximum", "aten::minimum", "aten::lerp",
-                      "aten::addcmul", "aten::addcdiv", "aten::sign", "aten::gt", "aten::lt", "aten::ge",
-                      "aten::le", "aten::eq", "aten::ne", "aten::rsub", "aten::reciprocal", "aten::erf",
-                      "aten::hardtanh", "aten::masked_fill", "aten::smooth_l1", "aten::l1", "aten::sgn")),
+#: Categories by operator base name (``aten::`` prefix, in-place ``_`` and ``_backward`` suffixes
+#: stripped: ``aten::index_add_`` -> ``index_add``, ``aten::leaky_relu_backward`` -> ``leaky_relu``).
+CATEGORIES: tuple[tuple[str, frozenset[str]], ...] = (
+    ("matmul / conv", frozenset({"mm", "addmm", "bmm", "baddbmm", "matmul", "linear", "convolution",
+                                 "_convolution", "mkldnn_convolution", "conv1d", "_nnpack_spatial_convolution"})),
+    ("spiral / index gather", frozenset({"index", "index_select", "index_add", "index_put", "gather", "scatter",
+                                         "scatter_add", "embedding", "embedding_dense", "take"})),
+    ("dropout", frozenset({"dropout", "native_dropout", "bernoulli", "feature_dropout", "random", "bitwise_and"})),
+    ("normalisation", frozenset({"layer_norm", "native_layer_norm", "batch_norm", "native_batch_norm"})),
+    ("copies / layout", frozenset({"copy", "clone", "contiguous", "cat", "stack", "to", "_to_copy", "empty",
+                                   "empty_like", "empty_strided", "zeros", "zeros_like", "ones", "ones_like", "fill",
+                                   "zero", "permute", "transpose", "reshape", "view", "_unsafe_view", "expand",
+                                   "narrow", "slice", "select", "unsqueeze", "squeeze", "as_strided", "t", "flip",
+                                   "pad", "constant_pad_nd", "new_zeros", "new_empty", "resize", "split", "unbind",
+                                   "full", "arange", "detach", "alias", "lift_fresh", "masked_fill"})),
+    ("reductions", frozenset({"sum", "mean", "var", "std", "max", "min", "amax", "norm", "linalg_vector_norm",
+                              "cumsum", "_softmax", "softmax", "_log_softmax"})),
+    ("element-wise", frozenset({"add", "sub", "mul", "div", "relu", "gelu", "tanh", "sigmoid", "pow", "sqrt",
+                                "rsqrt", "exp", "log", "abs", "neg", "elu", "leaky_relu", "silu", "where", "clamp",
+                                "clamp_min", "clamp_max", "threshold", "mse_loss", "square", "maximum", "minimum",
+                                "lerp", "addcmul", "addcdiv", "sign", "sgn", "gt", "lt", "ge", "le", "eq", "ne",
+                                "rsub", "reciprocal", "erf", "hardtanh", "l1_loss", "smooth_l1_loss", "relu_"})),
 )
+
+
+def _base_name(op_name: str) -> str:
+    name = op_name.removeprefix("aten::")
+    name = name.removesuffix("_backward")
+    return name.rstrip("_") if name not in ("_", "") else name
+
+
+def category(op_name: str) -> str:
+    """The category of a profiler operator name (``optimizer`` for Adam's kernels, ``other`` otherwise)."""
+    if "_foreach_" in op_name or "Optimizer" in op_name or "adam" in op_name.lower():
+        return "optimizer (Adam)"
+    base = _base_name(op_name)
+    for name, ops in CATEGORIES:
+        if base in ops:
+            return name
+    return "other"
 
 
 @dataclass(frozen=True)
@@ -72,18 +88,12 @@ class ProfileConfig:
     """torch threads (``None``: leave torch's setting)."""
     top: int = 12
     """Operators listed per preset."""
+    dropouts: tuple[str, ...] = ("byte",)
+    """``byte`` (the models' :class:`~psfa.models.dropout.ByteDropout`) and/or ``torch`` (``nn.Dropout``,
+    the baseline before it), each profiled in the same run."""
 
 
-def category(op_name: str) -> str:
-    """The category of a profiler operator name (``other`` when none matches)."""
-    low = op_name.lower()
-    for name, fragments in CATEGORIES:
-        if any(f.lower() in low for f in fragments):
-            return name
-    return "other"
-
-
-def _setup(corpus_dir: Path, preset: str):
+def _setup(corpus_dir: Path, preset: str, dropout: str = "byte"):
     corpus = Corpus(corpus_dir)
     topo = get_topology(corpus.topology)
     cfg = replace(get_preset(preset), init="scratch", frozen=())
@@ -91,6 +101,10 @@ def _setup(corpus_dir: Path, preset: str):
         cfg = replace(cfg, featurizer=BASE_FEATURIZER)
     sampler = make_sampler([corpus], get_featurizer(cfg.featurizer), cfg, None)
     model, cfg = initial_model(cfg, [corpus], topo, len(sampler.subjects), None, None)
+    if dropout == "torch":
+        use_torch_dropout(model)
+    elif dropout != "byte":
+        raise ValueError(f"dropout must be 'byte' or 'torch', got {dropout!r}")
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     return model, cfg, opt, torch.as_tensor(topo.lip_pairs), sampler
 
@@ -100,9 +114,9 @@ def _batches(sampler):
         yield from sampler
 
 
-def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int) -> dict:
+def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int, dropout: str = "byte") -> dict:
     """Windows/s of ``steps`` unprofiled steps and the profile of ``steps`` more, for one preset."""
-    model, cfg, opt, lips, sampler = _setup(corpus_dir, preset)
+    model, cfg, opt, lips, sampler = _setup(corpus_dir, preset, dropout)
     batches = _batches(sampler)
     train_step(model, next(batches), cfg, opt, lips)  # warm-up
     rates, windows = [], 0
@@ -149,9 +163,11 @@ def run(out_dir: Path, quick: bool, config: ProfileConfig | None = None, work: P
         make_corpus(cdir, subjects=3, sentences=6, seed=0)
     results: dict = {"machine": describe(), "steps": cfg.steps, "presets": {}}
     for preset in cfg.presets:
-        log.info("profiling %s", preset)
-        results["presets"][preset] = profile_preset(cdir, preset, cfg.steps, cfg.top)
-    results["load_average_after"] = round(__import__("os").getloadavg()[0], 2)
+        for dropout in cfg.dropouts:
+            key = preset if len(cfg.dropouts) == 1 else f"{preset} ({dropout} dropout)"
+            log.info("profiling %s", key)
+            results["presets"][key] = profile_preset(cdir, preset, cfg.steps, cfg.top, dropout)
+    results["load_average_after"] = round(os.getloadavg()[0], 2)
     write_results(out_dir / "train_profile.json", results)
     write_markdown(out_dir / "train_profile.md", report(results))
     return results
@@ -185,10 +201,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--presets", default="paper,base,fast")
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--dropouts", default="byte", help="byte, torch or both (torch,byte): one table")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     run(args.out, False, ProfileConfig(presets=tuple(args.presets.split(",")), steps=args.steps,
-                                       threads=args.threads))
+                                       threads=args.threads, dropouts=tuple(args.dropouts.split(","))))
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from torch import nn
 from psfa.models.audio_encoder import AudioEncoder, AudioEncoderConfig
 from psfa.models.decoder import DecoderConfig
 from psfa.models.decomposition import DecompositionConfig, DecompositionNetwork
+from psfa.models.dropout import use_byte_dropout
 from psfa.models.mesh_sampling import MeshHierarchy, build_hierarchy
 from psfa.models.spiral import SpiralEncoderConfig
 
@@ -57,6 +58,7 @@ class JointModel(nn.Module):
         self.config = config
         self.audio_encoder = AudioEncoder(config.audio)
         self.decomposition = DecompositionNetwork(config.decomposition, hierarchy)
+        use_byte_dropout(self)  # training-time speed only: same expectation, 1/128 steps of p
 
     @property
     def history(self) -> int:
