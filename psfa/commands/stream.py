@@ -21,7 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime", action="store_true", help="send at the audio's own pace (as a microphone)")
     p.add_argument("--chunk-ms", type=float, default=20.0, help="audio per message (default 20 ms)")
     p.add_argument("--dtype", choices=("float16", "float32"), default="float16")
-    p.add_argument("-o", "--out", type=Path, default=None, help="write the frames as .npy (T, N, 3) mm")
+    p.add_argument("--output", choices=("vertices", "arkit"), default="vertices",
+                   help="per frame: vertex displacements (default) or the 52 ARKit weights")
+    p.add_argument("-o", "--out", type=Path, default=None,
+                   help="write the frames as .npy: (T, N, 3) mm, or (T, 52) weights with --output arkit")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
@@ -35,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
     audio = load_audio(args.audio)
     try:
         res = asyncio.run(stream_audio(args.url, args.key, audio, args.subject, args.style_version,
-                                       realtime=args.realtime, chunk_ms=args.chunk_ms, dtype=args.dtype))
+                                       realtime=args.realtime, chunk_ms=args.chunk_ms, dtype=args.dtype,
+                                       output=args.output))
     except StreamRefused as e:
         sys.stderr.write(f"psfa stream: refused: {e}\n")
         return 2
@@ -44,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.out:
         np.save(args.out, res.frames)
-    report = {"frames": int(len(res.frames)), "audio_seconds": round(audio.size / 16000.0, 3),
+    report = {"frames": int(len(res.frames)), "output": args.output, "audio_seconds": round(audio.size / 16000.0, 3),
               "wall_seconds": round(res.wall_s, 3), "realtime": bool(args.realtime),
               "latency_ms": {"p50": round(res.percentile(50), 1), "p99": round(res.percentile(99), 1)},
               "lookahead_ms": res.start.get("lookahead_ms"), "late_frames": res.late_frames,

@@ -23,7 +23,7 @@ from psfa.streaming.frames import decode_frame
 
 @dataclass
 class StreamResult:
-    frames: np.ndarray                      # (T, N, 3) float32 mm
+    frames: np.ndarray                      # (T, N, 3) float32 mm, or (T, 52) ARKit weights
     latencies_ms: list[float] = field(default_factory=list)
     start: dict = field(default_factory=dict)
     end: dict = field(default_factory=dict)
@@ -51,13 +51,15 @@ def ws_url(url: str) -> str:
 
 async def stream_audio(url: str, key: str, audio: np.ndarray, subject_id: str | None = None,
                        style_version_id: str | None = None, realtime: bool = False, chunk_ms: float = 20.0,
-                       ahead_s: float = 1.0, dtype: str = "float16", gain_db: float | None = None) -> StreamResult:
-    """Stream ``audio (S,)`` float32 16 kHz through the server at ``url``; see the module docstring."""
+                       ahead_s: float = 1.0, dtype: str = "float16", gain_db: float | None = None,
+                       output: str = "vertices") -> StreamResult:
+    """Stream ``audio (S,)`` float32 16 kHz through the server at ``url``; see the module docstring.
+    ``output``: ``vertices`` (displacement frames) or ``arkit`` (52 weights per frame)."""
     import websockets
 
     pcm = (np.clip(audio, -1.0, 1.0) * 32767).astype("<i2")
     chunk = max(1, int(16000 * chunk_ms / 1000.0))
-    start_msg: dict[str, Any] = {"type": "start", "dtype": dtype,
+    start_msg: dict[str, Any] = {"type": "start", "dtype": dtype, "output": output,
                  **({"subject_id": subject_id} if subject_id else {"style_version_id": style_version_id})}
     if gain_db is not None:
         start_msg["gain_db"] = gain_db
@@ -120,5 +122,6 @@ async def stream_audio(url: str, key: str, audio: np.ndarray, subject_id: str | 
         lat.append((at - sent) * 1000.0)
         if realtime and at - (t0 + t / 25.0) > lookahead + 0.1:
             late += 1
-    out = np.stack([frames[t] for t in sorted(frames)]) if frames else np.zeros((0, 0, 3), np.float32)
+    empty = np.zeros((0, 52) if output == "arkit" else (0, 0, 3), np.float32)
+    out = np.stack([frames[t] for t in sorted(frames)]) if frames else empty
     return StreamResult(out, lat, hello, end, time.monotonic() - t_open, late)

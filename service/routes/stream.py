@@ -6,10 +6,12 @@ Protocol (see docs/benchmarks/streaming.md for the numbers):
    dashboard with its session cookie (then the ``Origin`` must be this host). The key needs ``write``.
 2. Send a JSON text message ``{"type": "start", "subject_id": ...}`` (or ``"style_version_id"``), with
    optional ``"sample_rate": 16000``, ``"encoding": "pcm16"``, ``"dtype": "float16" | "float32"``,
-   ``"gain_db"`` (a fixed input gain; default: a running loudness estimate) and ``"mesh": true`` (the
-   neutral mesh in the answer).
-3. The server answers ``{"type": "start", "session_id", "fps": 25, "num_vertices", "dtype",
-   "header_bytes", "lookahead_ms", "max_buffered_s", ...}``.
+   ``"gain_db"`` (a fixed input gain; default: a running loudness estimate), ``"mesh": true`` (the
+   neutral mesh in the answer) and ``"output": "vertices" | "arkit"`` (per frame, the vertex
+   displacements, or the 52 ARKit blendshape weights solved on the style's identity mesh).
+3. The server answers ``{"type": "start", "session_id", "fps": 25, "num_vertices", "dtype", "output",
+   "header_bytes", "lookahead_ms", "max_buffered_s", ...}`` (with ``"names"``, the 52 ARKit names in
+   the order of the weights, for an ARKit stream).
 4. Send audio as binary messages of PCM16 little-endian mono 16 kHz, of any size. The server sends one
    binary message per frame as soon as the audio for it arrived (:mod:`psfa.streaming.frames`).
    Audio more than ``max_buffered_s`` ahead of the frames is refused (``stream-overflow``): pace by
@@ -37,7 +39,7 @@ from starlette.types import Message
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from psfa.errors import UserError
-from psfa.streaming.frames import DTYPES, HEADER_BYTES, encode_frame
+from psfa.streaming.frames import DTYPES, HEADER_BYTES, KINDS, encode_frame
 from service.auth import SESSION_COOKIE, Principal, _key_principal, _principal, load_session
 from service.problems import Problem, problem_body
 
@@ -100,6 +102,8 @@ def _parse_start(text: str) -> dict:
         raise StreamError("bad-request", "only encoding pcm16 (signed 16-bit little-endian, mono) is accepted")
     if msg.get("dtype") is not None and msg["dtype"] not in DTYPES:
         raise StreamError("bad-request", f"dtype must be one of {sorted(DTYPES)}")
+    if msg.get("output", "vertices") not in KINDS:
+        raise StreamError("bad-request", f"output must be one of {sorted(KINDS)}")
     gain = msg.get("gain_db")
     if gain is not None and (isinstance(gain, bool) or not isinstance(gain, (int, float)) or abs(gain) > 60):
         raise StreamError("bad-request", "gain_db must be a number of decibels within +-60")
@@ -147,12 +151,19 @@ async def _serve(ws: WebSocket, engine) -> None:
     loop = asyncio.get_running_loop()
     loaded = await loop.run_in_executor(engine.pool, engine.load, style)
     settings = ws.app.state.settings
+    output = start.get("output", "vertices")
+    arkit = None
+    if output == "arkit":
+        from service.streaming.arkit import ArkitStream
+
+        arkit = ArkitStream(await loop.run_in_executor(engine.pool, engine.arkit_solver, style, loaded),
+                            cfg.arkit_context)
     session = await loop.run_in_executor(engine.pool, lambda: StreamSession(
         loaded, loaded.style, start.get("gain_db"), stream_precision(settings.inference_precision, cfg.precision),
-        cfg.step_frames))
+        cfg.step_frames, arkit))
     dtype = start.get("dtype") or cfg.default_dtype
     sid = "str_" + secrets.token_hex(8)
-    await ws.send_json(_start_message(sid, style, loaded, session, dtype, cfg, bool(start.get("mesh"))))
+    await ws.send_json(_start_message(sid, style, loaded, session, dtype, cfg, bool(start.get("mesh")), output))
     log.info("stream %s started: %s for %s", sid, style.id, principal.tenant_id)
 
     send_lock = asyncio.Lock()
@@ -164,10 +175,11 @@ async def _serve(ws: WebSocket, engine) -> None:
             kick.clear()
             while session.pending:
                 frames = await loop.run_in_executor(engine.pool, engine.step, session)
+                values = frames.weights if frames.weights is not None else frames.displacements
                 async with send_lock:
-                    for i, disp in enumerate(frames.displacements):
+                    for i, v in enumerate(values):
                         t = frames.first + i
-                        await ws.send_bytes(encode_frame(t, t / 25.0, disp, dtype))
+                        await ws.send_bytes(encode_frame(t, t / 25.0, v, dtype, output))
             if session.done:
                 return
 
@@ -214,14 +226,18 @@ def _check_end(text: Any) -> None:
         raise StreamError("bad-request", 'after the start message, only audio and {"type": "end"} are accepted')
 
 
-def _start_message(sid: str, style, loaded, session, dtype: str, cfg, mesh: bool) -> dict:
+def _start_message(sid: str, style, loaded, session, dtype: str, cfg, mesh: bool, output: str = "vertices") -> dict:
     from service.streaming.features import lookahead_ms
 
     ck = loaded.checkpoint
     out = {"type": "start", "session_id": sid, "style_version_id": style.id, "subject_id": style.subject_id,
            "fps": 25.0, "sample_rate": 16000, "num_vertices": int(ck.model.num_vertices), "dtype": dtype,
-           "header_bytes": HEADER_BYTES, "lookahead_ms": lookahead_ms(ck.featurizer),
+           "output": output, "header_bytes": HEADER_BYTES, "lookahead_ms": lookahead_ms(ck.featurizer),
            "max_buffered_s": cfg.max_buffered_s, "topology": ck.topology.name}
+    if output == "arkit":
+        from psfa.export.arkit import ARKIT_NAMES
+
+        out["names"] = list(ARKIT_NAMES)
     if mesh:
         identity = ck.identity if ck.identity is not None else ck.topology.template
         out["mesh"] = {"vertices": [round(float(v), 4) for v in identity.reshape(-1)],

@@ -42,3 +42,6 @@ class StreamConfig:
     frame at 1-2 frames a call on the AMX machine); an explicit ``fp32`` / ``bf16`` setting wins."""
     default_dtype: str = "float16"
     """Vertex displacements as ``float16`` (half the bytes; ~0.01 mm steps) or ``float32``."""
+    arkit_context: int = 8
+    """ARKit streams: earlier frames solved again with each step's, so the solver's temporal prior
+    reaches across steps (service/streaming/arkit.py)."""

@@ -72,6 +72,16 @@ class StreamEngine:
                                 code="style-mismatch")
         return Loaded(ck, feat, parts, style)
 
+    def arkit_solver(self, style_version, loaded: Loaded):
+        """The ARKit solver of a style version's identity mesh, built once per process (blocking: call
+        it in the pool)."""
+        from psfa.export.arkit import solver_for
+
+        ck = loaded.checkpoint
+        identity = ck.identity if ck.identity is not None else ck.topology.template
+        return self.ctx.cached_model(f"arkit-solver:{style_version.id}",
+                                     lambda: solver_for(ck.topology.name, identity))
+
     def step(self, session):
         """``session.step()`` with the service's torch thread setting (call it in the pool)."""
         from worker.inference import inference_threads

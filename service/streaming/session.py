@@ -32,6 +32,7 @@ class Frames:
     first: int
     displacements: np.ndarray  # (t, N, 3) float32 mm
     latencies: list[float] = field(default_factory=list)
+    weights: np.ndarray | None = None  # (t, 52) ARKit weights, for an ARKit stream
 
 
 def stream_precision(service_precision: str, auto_choice: str = "fp32") -> str:
@@ -44,10 +45,13 @@ class StreamSession:
     """Audio in, displacement frames out (see the module docstring). ``loaded``: the engine's
     :class:`~service.streaming.engine.Loaded`; ``style``: the style code or None; ``precision``: the
     audio encoder's (:func:`stream_precision`); ``step_frames``: the frames a step waits for (fewer at
-    the end)."""
+    the end); ``arkit``: an :class:`~service.streaming.arkit.ArkitStream` to solve each step's frames
+    to ARKit weights (inside the step, so latencies include it)."""
 
-    def __init__(self, loaded, style, gain_db: float | None, precision: str = "fp32", step_frames: int = 2) -> None:
+    def __init__(self, loaded, style, gain_db: float | None, precision: str = "fp32", step_frames: int = 2,
+                 arkit=None) -> None:
         self.loaded = loaded
+        self.arkit = arkit
         self.windows = IncrementalWindows(loaded.featurizer, loaded.parts, gain_db)
         self.decoder = StreamingDecoder(loaded.checkpoint.model, style, loaded.featurizer.silence, precision)
         self.step_frames = max(1, int(step_frames))
@@ -95,13 +99,14 @@ class StreamSession:
             got = self.windows.step()
             ended = self.windows.ended
         disp = self.decoder.push(got.windows)
+        weights = self.arkit.push(disp) if self.arkit is not None else None
         now = time.monotonic()
         lat = [now - self._completed_at(got.first + i, ended) for i in range(len(disp))]
         self.latencies.extend(lat)
         self.frames_out += len(disp)
         self.steps += 1
         self.compute_s += time.perf_counter() - t0
-        return Frames(got.first, disp, lat)
+        return Frames(got.first, disp, lat, weights)
 
     def _completed_at(self, frame: int, ended: bool) -> float:
         """When the audio that completed ``frame`` arrived (the end message for the last frames)."""

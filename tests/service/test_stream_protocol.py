@@ -53,6 +53,19 @@ def test_frame_encoding_round_trips() -> None:
         assert t == 7 and abs(ts - 0.28) < 1e-6 and np.abs(back - disp).max() <= tol * np.abs(disp).max() + 1e-9
 
 
+def test_arkit_frames_round_trip_and_say_what_they_carry() -> None:
+    from psfa.streaming.frames import frame_kind
+
+    w = np.random.default_rng(1).uniform(0, 1, 52).astype(np.float32)
+    msg = encode_frame(3, 0.12, w, "float32", "arkit")
+    assert len(msg) == HEADER_BYTES + 52 * 4 and frame_kind(msg) == "arkit"
+    t, ts, back = decode_frame(msg)
+    assert t == 3 and back.shape == (52,) and np.array_equal(back, w)
+    assert frame_kind(encode_frame(0, 0.0, np.zeros((468, 3)), "float16")) == "vertices"
+    with pytest.raises(ValueError, match="52 weights"):
+        decode_frame(msg[:-4])
+
+
 def test_credentials_are_required_and_checked(api, sub) -> None:
     start = {"type": "start", "subject_id": sub}
     msg, code = _refused(api, start, headers={})
@@ -93,6 +106,7 @@ def test_a_subject_without_a_style_is_not_ready(api) -> None:
     (None, {"type": "start", "subject_id": "x", "encoding": "opus"}, "pcm16"),
     (None, {"type": "start", "subject_id": "x", "dtype": "int8"}, "dtype"),
     (None, {"type": "start", "subject_id": "x", "gain_db": "loud"}, "gain_db"),
+    (None, {"type": "start", "subject_id": "x", "output": "blendshapes"}, "output"),
 ])
 def test_bad_start_messages_get_clear_errors(api, sub, first, start, words) -> None:
     msg, code = _refused(api, start, first=first)
@@ -203,6 +217,37 @@ def test_streamed_frames_equal_the_whole_file_animation(api, sub, shared_data) -
           f"{float(np.abs(whole).max()):.2f} mm")
     assert results["fixed gain"] < 0.05, results
     assert results["running gain"] < 1.0, results
+
+
+def test_an_arkit_stream_sends_weights_close_to_a_whole_file_solve(api, sub) -> None:
+    """``"output": "arkit"``: 52 weights per frame in [0, 1], named in the start message, and close to
+    solving the whole animation at once (the solver's temporal prior sees only the last frames)."""
+    from psfa.export.arkit import ARKIT_NAMES, solver_for
+
+    audio = _voiced(3.0)
+    got = {}
+    for output in ("vertices", "arkit"):
+        ws, conn, hello = _open(api, sub, dtype="float32", gain_db=0.0, output=output)
+        try:
+            assert hello["output"] == output
+            got[output], end = stream_audio(conn, hello, audio, [1600] * 30)
+            assert _closed_with(conn) == 1000 and end["summary"]["frames"] == len(got[output])
+        finally:
+            ws.__exit__(None, None, None)
+    assert hello["names"] == list(ARKIT_NAMES)
+    disp, weights = got["vertices"], got["arkit"]
+    assert weights.shape == (len(disp), 52) and weights.min() >= 0.0 and weights.max() <= 1.0
+    from psfa.training.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(api.settings.data_dir / "artifacts" / "styles" / "base")
+    whole = solver_for(ck.topology.name, ck.identity if ck.identity is not None else ck.topology.template
+                       ).solve(disp).weights
+    diff = np.abs(weights - whole)
+    print(f"ARKit stream vs whole-file solve: mean {diff.mean():.4f}, max {diff.max():.4f}; "
+          f"weights up to {whole.max():.2f}")
+    jaw = ARKIT_NAMES.index("jawOpen")
+    assert whole[:, jaw].max() > 0.05  # the voiced syllables open the jaw
+    assert diff.mean() < 0.01 and diff.max() < 0.1, (diff.mean(), diff.max())
 
 
 def _voiced(seconds: float) -> np.ndarray:

@@ -14,6 +14,8 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from psfa.export.animation import Animation, AnimationError
 from psfa.export.arkit.formats import ArkitTrack, write_arkit_glb, write_json, write_live_link_csv
 from psfa.export.arkit.names import ARKIT_NAMES, LIVE_LINK_FACE_COLUMNS, NUM_SHAPES
@@ -47,6 +49,22 @@ class ArkitConfig:
             raise ValueError(f"files must be among {', '.join(ARKIT_FILES)}; got {list(self.files) or 'none'}")
 
 
+def solver_for(topology: str, identity: np.ndarray, config: ArkitConfig | None = None) -> ArkitSolver:
+    """The solver of the rig built on ``identity (N, 3)`` of ``topology`` (build once per identity, then
+    :meth:`ArkitSolver.solve` per clip or per streamed block).
+
+    Raises:
+        AnimationError: the topology cannot carry the rig (no landmarks, not symmetric).
+    """
+    cfg = config or ArkitConfig()
+    try:
+        topo = get_topology(topology)
+        basis = build_basis(topo, identity, cfg.rig)
+    except TopologyError as exc:
+        raise AnimationError(f"ARKit output needs a face topology with landmarks: {exc}") from exc
+    return ArkitSolver(basis, face=topo.regions["face"], lips=topo.regions["lips"], config=cfg.solver)
+
+
 def solve_animation(animation: Animation, config: ArkitConfig | None = None) -> ArkitTrack:
     """ARKit weights of ``animation``: the rig is built on its identity mesh, then solved per clip.
 
@@ -54,12 +72,8 @@ def solve_animation(animation: Animation, config: ArkitConfig | None = None) -> 
         AnimationError: the animation's topology cannot carry the rig (no landmarks, not symmetric).
     """
     cfg = config or ArkitConfig()
-    try:
-        topo = get_topology(animation.topology)
-        basis = build_basis(topo, animation.identity, cfg.rig)
-    except TopologyError as exc:
-        raise AnimationError(f"ARKit output needs a face topology with landmarks: {exc}") from exc
-    solver = ArkitSolver(basis, face=topo.regions["face"], lips=topo.regions["lips"], config=cfg.solver)
+    solver = solver_for(animation.topology, animation.identity, cfg)
+    basis = solver.basis
     fit = solver.solve(animation.displacements)
     log.info("ARKit: %d frames solved in %.1f ms (%d iterations), residual face %.2f mm, lips %.2f mm",
              animation.num_frames, fit.seconds * 1e3, fit.iterations, float(fit.residual_face_mm.mean()),
@@ -98,4 +112,4 @@ def write_arkit(animation: Animation, out_path: Path | str, config: ArkitConfig 
 
 __all__ = ["ARKIT_FILES", "ARKIT_NAMES", "LIVE_LINK_FACE_COLUMNS", "NUM_SHAPES", "RIG_VERSION", "ArkitBasis",
            "ArkitConfig", "ArkitSolver", "ArkitTrack", "RigConfig", "SolveResult", "SolverConfig", "arkit_paths",
-           "build_basis", "solve_animation", "write_arkit"]
+           "build_basis", "solve_animation", "solver_for", "write_arkit"]
