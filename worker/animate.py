@@ -2,7 +2,9 @@
 exports (npz / obj / ply / glb / arkit) and MP4, registered as artifacts together with the job's success.
 
 ``arkit`` gives three artifacts: the JSON weights (format ``arkit``), the Live Link Face CSV
-(``arkit-csv``) and the GLB with ARKit-named morph targets (``arkit-glb``)."""
+(``arkit-csv``) and the GLB with ARKit-named morph targets (``arkit-glb``). A text job also stores the
+synthesized speech (format ``speech``, a 16 kHz WAV): the audio its frames go with, for players (the
+dashboard's viewer) and for clients that mux it themselves."""
 
 from __future__ import annotations
 
@@ -54,6 +56,11 @@ def run_animate(run: JobRun) -> None:
         for i, fmt in enumerate(outputs):
             run.progress(fmt, i / len(outputs))
             artifacts.extend(_export(run, anim, fmt, work, prefix, i, len(outputs)))
+        if inp.get("source") == "text":
+            from psfa.export.wav import write_wav
+
+            speech = write_wav(work / "speech.wav", audio, 16000)
+            artifacts.append(_register(run, anim, "speech", speech, prefix, "-speech.wav"))
     output = {"frames": int(anim.num_frames), "fps": float(anim.fps), "duration_s": round(anim.duration, 3),
               "audio_seconds": round(len(audio) / 16000.0, 3), "style_version_id": style.id,
               "subject_id": style.subject_id,

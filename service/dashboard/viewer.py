@@ -74,9 +74,13 @@ def _viewer(request: Request, area: str, job_id: str) -> Response:
     glb = next((a for a in page.artifacts if a.kind == "glb"), None) if page is not None else None
     if page is None or glb is None:
         return _not_found(request, ps, area, f"an animation with a GLB output for job {job_id}")
+    # the uploaded audio, else a text job's synthesized speech, else the MP4's sound track
     audio_id = (page.job.input or {}).get("audio_artifact_id")
-    mp4 = next((a for a in page.artifacts if a.kind == "mp4"), None)
-    audio_url = f"/v1/artifacts/{audio_id}" if audio_id else (f"/v1/artifacts/{mp4.id}" if mp4 else "")
+    for kind in ("speech", "mp4"):
+        if audio_id:
+            break
+        audio_id = next((a.id for a in page.artifacts if a.kind == kind), None)
+    audio_url = f"/v1/artifacts/{audio_id}" if audio_id else ""
     return _render(request, "viewer.html", ps, area, job=page.job, glb_url=f"/v1/artifacts/{glb.id}",
                    audio_url=audio_url)
 

@@ -135,3 +135,27 @@ def test_retry_creates_a_new_job_once(site) -> None:
         _login(c, "app", keys["a"])
         h = {"X-CSRF-Token": _csrf(c, "/app")}
         assert c.post("/admin/api/jobs/job_a1/retry", headers=h).status_code == 403  # admins only
+
+
+def test_the_viewer_plays_a_text_jobs_speech_in_both_dashboards(site) -> None:
+    """A text job has no uploaded audio: its viewer plays the synthesized speech (format ``speech``),
+    not a silent GLB; the tenant's page and the admin page alike, and another tenant gets 404."""
+    from service.registry.models import Artifact
+
+    app, keys = site
+    with app.state.registry.session() as s:
+        s.add(Job(id="job_t1", tenant_id="ten_a", kind="animate", subject_id="sub_a", status="succeeded",
+                  queue="animate", input={"source": "text", "text": "hi", "outputs": ["glb"]}))
+        for art, kind, ext in (("art_t1glb", "glb", ".glb"), ("art_t1wav", "speech", ".wav")):
+            s.add(Artifact(id=art, tenant_id="ten_a", job_id="job_t1", kind=kind, filename=f"a{ext}",
+                           content_type="x", size=1, sha256="0" * 64, storage_key=f"k{ext}", meta={"format": kind}))
+    for area, key in (("app", "a"), ("admin", "admin")):
+        with TestClient(app) as c:
+            _login(c, area, keys[key])
+            page = c.get(f"/{area}/jobs/job_t1/viewer")
+            assert page.status_code == 200, page.text
+            assert 'data-glb="/v1/artifacts/art_t1glb"' in page.text
+            assert 'src="/v1/artifacts/art_t1wav"' in page.text
+    with TestClient(app) as c:
+        _login(c, "app", keys["b"])
+        assert c.get("/app/jobs/job_t1/viewer").status_code == 404

@@ -182,6 +182,10 @@ def test_text_animation_with_webhook(stack, enrolled) -> None:
             "webhook": f"http://127.0.0.1:{server.server_port}/hook"})
         job, _ = _wait(stack, r.json()["id"])
         assert job["status"] == "succeeded", job["error"]
+        speech = stack.api.client.get(job["urls"]["artifacts"]["speech"], headers=stack.api.h())
+        assert speech.status_code == 200 and speech.headers["content-type"].startswith("audio/wav")
+        with av.open(io.BytesIO(speech.content)) as c:  # the synthesized speech the frames go with
+            assert abs(float(c.duration) / 1e6 * 25 - job["output"]["frames"]) <= 1
         deadline = time.monotonic() + 30
         while len(got) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
