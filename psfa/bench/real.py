@@ -10,6 +10,7 @@ whole validation recordings, audio-driven, on tracked frames only.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import re
 import shutil
@@ -329,18 +330,21 @@ def _side_by_side(variants: dict, val_recs: list, topology, cfg: RealQualityConf
     return path.name
 
 
-def shared_data_persons(data_dir: Path) -> tuple[list[Person], list[str]]:
-    """The people in ``../shared/data`` with at least 40 s of video (DESIGN.md section 6)."""
-    videos = Path(data_dir) / "videos"
-    specs = [("Ted Lieu", ["v_tedlieu_01.mp4@0-40"], ["v_tedlieu_01.mp4@40-60"]),
-             ("Andrew Ng", ["v_andrewng_01.mp4"], ["v_andrewng_02.mp4"]),
-             ("Robert Downey Jr.", ["v_rdj_01.mp4"], ["v_rdj_02.mp4"])]
+#: The persons of the real-clip protocol (names and clips: data, not code).
+REAL_PROTOCOL = Path(__file__).with_name("data") / "real_protocol.json"
+
+
+def shared_data_persons(data_dir: Path, path: Path = REAL_PROTOCOL) -> tuple[list[Person], list[str]]:
+    """The persons of ``path`` (default ``psfa/bench/data/real_protocol.json``) whose clips exist under
+    ``data_dir`` (the shared data folder); notes for those skipped."""
+    spec = json.loads(Path(path).read_text())
     persons, notes = [], []
-    for name, train, val in specs:
-        srcs = [Source.parse(str(videos / t)) for t in train], [Source.parse(str(videos / v)) for v in val]
-        missing = [s.path.name for s in srcs[0] + srcs[1] if not s.path.is_file()]
+    for p in spec["persons"]:
+        train = [Source.parse(str(Path(data_dir) / t)) for t in p["train"]]
+        val = [Source.parse(str(Path(data_dir) / v)) for v in p["val"]]
+        missing = [s.path.name for s in train + val if not s.path.is_file()]
         if missing:
-            notes.append(f"{name}: skipped, {', '.join(missing)} not found in {videos}")
+            notes.append(f"{p['name']}: skipped, {', '.join(missing)} not found in {data_dir}")
             continue
-        persons.append(Person(name, *srcs))
+        persons.append(Person(p["name"], train, val))
     return persons, notes
