@@ -138,7 +138,7 @@ def _without_style(model: ModelConfig) -> ModelConfig:
 
 
 def apply_ablation(config: TrainConfig, ablation: str) -> TrainConfig:
-    """The paper's ablations as switches on any preset (DESIGN.md section 4).
+    """The paper's ablations as switches on any preset (the ablation table of docs/method.md).
 
     ``no-cycle`` drops L_cyc of the decomposition network (the audio path's cycle term, which reuses
     the pass-2 style codes, stays); ``no-two-pass`` drops pass 2 entirely (no L_cyc, no L_cyc^A).
