@@ -88,6 +88,31 @@ def test_the_live_page_streams_the_microphone_and_the_face_moves(live, subject, 
         ctx.close()
 
 
+def test_the_admin_live_page_streams_a_chosen_file(live, subject, webgl_browser, shared_data) -> None:
+    """The other input of the live page, in the other dashboard: an audio file picked in the page is
+    decoded in the browser, streamed through WS /v1/stream, and the face moves until the file ends."""
+    ctx, page, console = _page(webgl_browser)
+    try:
+        _login(page, live, "admin", "admin")
+        page.goto(f"{live.url}/admin/live")
+        page.get_by_label("Subject").select_option(subject)
+        page.set_input_files("#live-file", str(shared_data / "audio" / SPEECH))
+        page.get_by_role("button", name="Stream the file").click()
+        try:
+            page.wait_for_function("() => document.getElementById('live').dataset.state === 'ended'",
+                                   timeout=90000)
+        except Exception as exc:
+            raise AssertionError(f"state {page.locator('#live').get_attribute('data-state')} frames "
+                                 f"{page.locator('#live').get_attribute('data-frames')}: "
+                                 f"{page.locator('#live-status').inner_text()} {console.errors}\n{live.log_tail()}") from exc
+        frames = int(page.locator("#live").get_attribute("data-frames"))
+        motion = float(page.locator("#live").get_attribute("data-motion"))
+        assert frames >= 140 and motion > 0.5, (frames, motion)  # LJ001-0001 is 9.7 s: ~240 frames
+        assert console.errors == [], console.errors
+    finally:
+        ctx.close()
+
+
 def _animate_glb(live, wav: Path, subject: str) -> str:
     boundary = uuid.uuid4().hex
     parts = [f'--{boundary}\r\nContent-Disposition: form-data; name="subject_id"\r\n\r\n{subject}\r\n'.encode(),

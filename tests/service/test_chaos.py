@@ -254,7 +254,7 @@ def test_kill9_worker_mid_animate_is_retried_to_success(chaos: Chaos, observed: 
     ready_after = time.monotonic() - killed
     job = chaos.wait_job(job_id, timeout=120)
     assert job["status"] == "succeeded" and job["attempts"] == 2, (job, chaos.logs())
-    assert chaos.artifacts_of(job_id) == ["mp4", "npz"]  # the dead attempt registered nothing
+    assert chaos.artifacts_of(job_id) == ["mp4", "npz", "speech"]  # the dead attempt registered nothing
     observed["kill9_mid_animate"] = {"ready_again_s": round(ready_after, 1),
                                      "done_after_kill_s": round(time.monotonic() - killed, 1),
                                      "status": job["status"], "attempts": job["attempts"],
@@ -324,7 +324,7 @@ def test_redis_restart_keeps_the_api_answering_and_jobs_finish(chaos: Chaos, obs
     # the job running through the outage went on (before: Celery SIGTERMed it on the lost connection, and
     # a pool process that swallowed the SystemExit hung with its lease renewed: both jobs stuck)
     assert outcome[running] == {**outcome[running], "status": "succeeded", "attempts": 1}
-    assert chaos.artifacts_of(running) == ["mp4", "npz"]
+    assert chaos.artifacts_of(running) == ["mp4", "npz", "speech"]  # a text job keeps its speech too
     observed["redis_restart"] = {"requests_while_down_s": round(down_s, 2), "post_while_down": posted.status_code,
                                  "post_stage": posted.json()["progress"]["stage"],
                                  "running_job": outcome[running], "posted_job": outcome[posted.json()["id"]]}
