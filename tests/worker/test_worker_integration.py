@@ -67,16 +67,21 @@ def test_enroll_reports_progress_and_registers_a_style(stack, enrolled) -> None:
         assert "preview_error" in job["output"], job["output"]
 
 
-def test_animate_audio_to_npz_and_mp4(stack, enrolled, shared_data) -> None:
-    created, _, _ = enrolled
-    audio = shared_data / "audio" / "a_en_jfk.flac"
+def _animate_audio(stack, subject_id: str, audio, outputs: str) -> dict:
+    """POST an audio file for animation and wait for the job; it must succeed."""
     with open(audio, "rb") as f:
         r = stack.api.client.post("/v1/animations", headers=stack.api.h(Prefer="wait=120"),
-                                  data={"subject_id": created["subject"]["id"], "outputs": "npz,mp4"},
-                                  files={"audio": ("speech.flac", f)})
+                                  data={"subject_id": subject_id, "outputs": outputs},
+                                  files={"audio": ("speech" + audio.suffix, f)})
     assert r.status_code in (200, 202), r.text
     job, _ = _wait(stack, r.json()["id"])
     assert job["status"] == "succeeded", (job["error"], stack.worker_log())
+    return job
+
+
+def test_animate_audio_to_npz_and_mp4(stack, enrolled, shared_data) -> None:
+    audio = shared_data / "audio" / "a_en_jfk.flac"
+    job = _animate_audio(stack, enrolled[0]["subject"]["id"], audio, "npz,mp4")
     with av.open(str(audio)) as c:
         seconds = float(c.duration) / 1e6
     expected = round(seconds * 25)
@@ -102,14 +107,8 @@ def test_animate_to_arkit_weights_through_the_worker(stack, enrolled, shared_dat
     from psfa.export.animation import Animation
     from psfa.export.arkit import ARKIT_NAMES, solve_animation
 
-    created, _, _ = enrolled
-    with open(shared_data / "audio" / "a_en_ljspeech_LJ001-0001.wav", "rb") as f:
-        r = stack.api.client.post("/v1/animations", headers=stack.api.h(Prefer="wait=120"),
-                                  data={"subject_id": created["subject"]["id"], "outputs": "npz,arkit"},
-                                  files={"audio": ("speech.wav", f)})
-    assert r.status_code in (200, 202), r.text
-    job, _ = _wait(stack, r.json()["id"])
-    assert job["status"] == "succeeded", (job["error"], stack.worker_log())
+    job = _animate_audio(stack, enrolled[0]["subject"]["id"], shared_data / "audio" / "a_en_ljspeech_LJ001-0001.wav",
+                         "npz,arkit")
     urls = job["urls"]["artifacts"]
     assert {"npz", "arkit", "arkit-csv", "arkit-glb"} <= set(urls), urls
 
