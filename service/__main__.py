@@ -96,8 +96,8 @@ def served_app(settings: Settings):
     """The app of a serving process: :func:`create_app` (migrations done by the parent) whose fast
     path for short animations loads its models when the server starts."""
     app = create_app(settings, migrate=False)
-    if app.state.fast_animate is not None:
-        app.router.add_event_handler("startup", app.state.fast_animate.start)
+    # started by the app's lifespan (a startup event handler would never run beside a lifespan)
+    app.state.serve_fast_path = True
     return app
 
 

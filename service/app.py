@@ -358,8 +358,12 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
-    """Nothing to start here (the serving process starts the fast path); at shutdown the in-process
-    animations and streams finish, then the registry's connections close."""
+    """At start, the fast path's warm-up when the serving process asked for it
+    (``app.state.serve_fast_path``, set by ``service.__main__.served_app``; an app under test starts
+    it itself); at shutdown the in-process animations and streams finish, then the registry's
+    connections close."""
+    if app.state.fast_animate is not None and getattr(app.state, "serve_fast_path", False):
+        app.state.fast_animate.start()
     yield
     if app.state.fast_animate is not None:
         app.state.fast_animate.stop()  # animations in flight finish first

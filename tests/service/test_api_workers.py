@@ -56,6 +56,25 @@ def test_api_process_app_reads_the_parents_state(settings_env, monkeypatch) -> N
     app.state.registry.dispose()
 
 
+def test_the_served_app_warms_its_fast_path_when_it_starts(settings_env) -> None:
+    """The serving process's app loads the fast path's models in its lifespan (a startup event handler
+    beside a lifespan never runs: the fast path then stayed cold and every short animation queued);
+    an app built by ``create_app`` alone (tests) leaves that to its caller."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+
+    settings = Settings()
+    plain = create_app(settings)  # also migrates the fresh registry
+    with TestClient(plain):
+        assert not plain.state.fast_animate.ctx.warm.started
+    app = entry.served_app(settings)
+    with TestClient(app) as client:
+        app.state.fast_animate.ctx.warm.wait(300)
+        fast = client.get("/v1/health").json()["fast_path"]
+        assert fast["enabled"] and fast["warm"], app.state.fast_animate.ctx.warm.info
+
+
 @pytest.mark.slow
 def test_two_api_processes_serve_with_the_embedded_worker(tmp_path) -> None:
     """``python -m service`` with ``PSFA_API_WORKERS=2``: two serving processes, health shows the
