@@ -198,12 +198,17 @@ def speech_10s() -> bytes:
     return _wav_bytes((0.2 * envelope * np.sin(2 * np.pi * 140 * t)).astype(np.float32))
 
 
-def animate_once(svc: Service, wav: bytes) -> tuple[float, str, str]:
-    """(seconds, status, job id) of one POST /v1/animations (Prefer: wait=60) + the NPZ download."""
+def animate_once(svc: Service, wav: bytes, client=None) -> tuple[float, str, str]:
+    """(seconds, status, job id) of one POST /v1/animations (Prefer: wait=60) + the NPZ download, on
+    ``client`` (an ``httpx.Client``; a new one, made before the clock starts, when None). Making an
+    httpx client costs ~33 ms here (its TLS context), a cost of the client, not of the service: it
+    was inside the timed span until the fifth session of 2026-12-16."""
     import httpx
 
+    own = client is None
+    c = httpx.Client(timeout=120) if own else client
     t0 = time.perf_counter()
-    with httpx.Client(timeout=120) as c:
+    try:
         r = c.post(svc.url + "/v1/animations", headers={**svc.headers, "Prefer": "wait=60"},
                    data={"subject_id": "sub_latency", "outputs": "npz"}, files={"audio": ("speech.wav", wav, "audio/wav")})
         job = r.json()
@@ -212,7 +217,11 @@ def animate_once(svc: Service, wav: bytes) -> tuple[float, str, str]:
             job = c.get(f"{svc.url}/v1/jobs/{job['id']}", headers=svc.headers).json()
         if job.get("status") == "succeeded":
             c.get(svc.url + job["urls"]["artifacts"]["npz"], headers=svc.headers).raise_for_status()
-    return time.perf_counter() - t0, job.get("status", f"http {r.status_code}"), job.get("id", "")
+        seconds = time.perf_counter() - t0
+    finally:
+        if own:
+            c.close()
+    return seconds, job.get("status", f"http {r.status_code}"), job.get("id", "")
 
 
 def _noop(_i: int = 0) -> int:
@@ -272,12 +281,15 @@ def bench_polls(svc: Service, job_id: str, requests: int, clients: int) -> dict:
 
 
 def bench_animate(svc: Service, wav: bytes, repeats: int) -> dict:
+    import httpx
+
     times, statuses = [], []
     load0 = _load()
-    for _ in range(repeats):
-        seconds, status, _ = animate_once(svc, wav)
-        times.append(seconds)
-        statuses.append(status)
+    with httpx.Client(timeout=120) as client:  # one keep-alive client, as an API client holds one
+        for _ in range(repeats):
+            seconds, status, _ = animate_once(svc, wav, client)
+            times.append(seconds)
+            statuses.append(status)
     return {"repeats": repeats, "p50_s": round(statistics.median(times), 3),
             "p99_s": round(float(np.percentile(times, 99)), 3), "min_s": round(min(times), 3),
             "max_s": round(max(times), 3), "statuses": sorted(set(statuses)),

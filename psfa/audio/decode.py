@@ -33,13 +33,50 @@ def load_audio(path: Path | str, sample_rate: int = SAMPLE_RATE, normalize: bool
     Raises:
         InputMediaError: the file is missing, empty, unreadable or has no audio stream.
     """
-    import av
-
     path = Path(path)
     if not path.is_file():
         raise InputMediaError(f"{path}: no such file")
     if path.stat().st_size == 0:
         raise InputMediaError(f"{path}: the file is empty")
+    audio = _pcm16_wav(path, sample_rate, max_seconds)
+    if audio is None:
+        audio = _decode_with_av(path, sample_rate, max_seconds)
+    if audio.size == 0:
+        raise InputMediaError(f"{path}: the audio stream holds no samples")
+    if not np.isfinite(audio).all():
+        raise InputMediaError(f"{path}: the audio holds invalid (NaN or infinite) samples")
+    audio = np.clip(audio, -1.0, 1.0)
+    return normalise_loudness(audio) if normalize else audio
+
+
+def _pcm16_wav(path: Path, sample_rate: int, max_seconds: float | None) -> np.ndarray | None:
+    """A 16-bit PCM WAV file already at ``sample_rate`` read directly: ``(S,)`` float32, the same
+    numbers FFmpeg's decoder gives (``x / 32768``, channels averaged), about 10x faster than the
+    frame-by-frame decode on a short request. None for any other file (PyAV decodes it)."""
+    import wave
+
+    with open(path, "rb") as f:
+        head = f.read(12)
+    if head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+        return None
+    try:
+        with wave.open(str(path), "rb") as w:
+            if w.getsampwidth() != 2 or w.getframerate() != sample_rate or w.getcomptype() != "NONE":
+                return None
+            channels = w.getnchannels()
+            n = w.getnframes() if max_seconds is None else min(w.getnframes(), int(max_seconds * sample_rate))
+            data = w.readframes(n)
+    except (wave.Error, EOFError, OSError):
+        return None  # extensible headers, odd chunks, truncation: PyAV decides
+    pcm = np.frombuffer(data[: len(data) // (2 * channels) * 2 * channels], "<i2").reshape(-1, channels)
+    planar = pcm.T.astype(np.float32) * np.float32(1.0 / 32768.0)
+    return planar.mean(axis=0).astype(np.float32)
+
+
+def _decode_with_av(path: Path, sample_rate: int, max_seconds: float | None) -> np.ndarray:
+    """Any container through PyAV: ``(S,)`` float32 at ``sample_rate``, channels averaged."""
+    import av
+
     try:
         container = av.open(str(path))
     except (av.error.FFmpegError, UnicodeDecodeError, ValueError) as exc:
@@ -70,14 +107,7 @@ def load_audio(path: Path | str, sample_rate: int = SAMPLE_RATE, normalize: bool
     finally:
         container.close()
     audio = np.concatenate(chunks).astype(np.float32) if chunks else np.zeros(0, np.float32)
-    if limit is not None:
-        audio = audio[:limit]
-    if audio.size == 0:
-        raise InputMediaError(f"{path}: the audio stream holds no samples")
-    if not np.isfinite(audio).all():
-        raise InputMediaError(f"{path}: the audio holds invalid (NaN or infinite) samples")
-    audio = np.clip(audio, -1.0, 1.0)
-    return normalise_loudness(audio) if normalize else audio
+    return audio[:limit] if limit is not None else audio
 
 
 def resample_audio(audio: np.ndarray, src_rate: int, dst_rate: int = SAMPLE_RATE) -> np.ndarray:

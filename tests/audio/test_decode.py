@@ -58,6 +58,37 @@ def test_decode_errors(tmp_path) -> None:
         load_audio(tmp_path / "silent.mp4")
 
 
+def test_16k_pcm_wav_reads_directly_with_ffmpegs_numbers(tmp_path) -> None:
+    """The direct read of a 16 kHz PCM16 WAV (the API's usual upload) gives exactly what the PyAV
+    decoder gives: mono, stereo with different channels, a time limit; other WAVs still decode."""
+    from psfa.audio import decode
+
+    rng = np.random.default_rng(0)
+    speechlike = (0.3 * rng.standard_normal(48000) * np.sin(np.arange(48000) / 800.0)).astype(np.float32)
+    _write_wav(tmp_path / "mono.wav", speechlike, 16000)
+    left = (np.clip(speechlike, -1, 1) * 32767).astype("<i2")
+    with wave.open(str(tmp_path / "stereo.wav"), "wb") as w:
+        w.setnchannels(2)
+        w.setsampwidth(2)
+        w.setframerate(16000)
+        w.writeframes(np.stack([left, (left // 3).astype("<i2")], 1).tobytes())
+    for name in ("mono.wav", "stereo.wav"):
+        for limit in (None, 1.3):
+            direct = decode._pcm16_wav(tmp_path / name, 16000, limit)
+            assert direct is not None
+            np.testing.assert_array_equal(direct, decode._decode_with_av(tmp_path / name, 16000, limit))
+    np.testing.assert_array_equal(load_audio(tmp_path / "mono.wav"), decode._decode_with_av(tmp_path / "mono.wav", 16000, None))
+    with wave.open(str(tmp_path / "u8.wav"), "wb") as w:  # 8-bit PCM: not the direct read's case
+        w.setnchannels(1)
+        w.setsampwidth(1)
+        w.setframerate(16000)
+        w.writeframes((128 + 60 * np.sin(np.arange(16000) * 0.05)).astype(np.uint8).tobytes())
+    assert decode._pcm16_wav(tmp_path / "u8.wav", 16000, None) is None
+    assert abs(load_audio(tmp_path / "u8.wav").size - 16000) <= 32
+    _write_wav(tmp_path / "22k.wav", speechlike, 22050)
+    assert decode._pcm16_wav(tmp_path / "22k.wav", 16000, None) is None
+
+
 def test_truncated_wav_keeps_what_decodes(tmp_path) -> None:
     rate = 16000
     _write_wav(tmp_path / "a.wav", 0.3 * np.sin(np.arange(rate) * 0.1), rate)
