@@ -128,34 +128,48 @@ class Service:
         except (httpx.HTTPError, ValueError):
             return None
 
-    def wait_ready(self, timeout: float = 180) -> float:
-        """Seconds from start until ``/v1/health/ready`` is 200 (a worker heartbeat)."""
+    def is_ready(self) -> bool:
+        """One look at ``/v1/health/ready`` (200: a worker heartbeat); raises when the service exited."""
         import httpx
 
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"{self.name}: the service exited: {self.tail()}")
+        try:
+            return httpx.get(self.url + "/v1/health/ready", timeout=5).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    def is_warm(self) -> bool | None:
+        """One look at the health: True when the worker and the fast path are warm, None for a
+        service that does not report it (a tree from before warm workers)."""
+        h = self.health() or {}
+        models = (h.get("checks", {}).get("workers", {}) or {}).get("models")
+        if models is None and "fast_path" not in h:
+            return None
+        fast = h.get("fast_path") or {}
+        return bool(models and all(m == "warm" for m in models.values()) and (not fast.get("enabled") or fast.get("warm")))
+
+    def since_start(self) -> float:
+        return round(time.perf_counter() - self.t_start, 2)
+
+    def wait_ready(self, timeout: float = 180) -> float:
+        """Seconds from start until :meth:`is_ready`."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"{self.name}: the service exited: {self.tail()}")
-            try:
-                if httpx.get(self.url + "/v1/health/ready", timeout=5).status_code == 200:
-                    return round(time.perf_counter() - self.t_start, 2)
-            except httpx.HTTPError:
-                pass
+            if self.is_ready():
+                return self.since_start()
             time.sleep(0.2)
         raise RuntimeError(f"{self.name}: not ready in {timeout} s: {self.tail()}")
 
     def wait_warm(self, timeout: float = 180) -> float | None:
-        """Seconds from start until health says the worker and the fast path are warm (None for a
-        service that does not report it)."""
+        """Seconds from start until :meth:`is_warm` (None: not reported, or not warm in ``timeout``)."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            h = self.health() or {}
-            models = (h.get("checks", {}).get("workers", {}) or {}).get("models")
-            if models is None and "fast_path" not in h:
-                return None  # a tree from before warm workers
-            fast = h.get("fast_path") or {}
-            if models and all(m == "warm" for m in models.values()) and (not fast.get("enabled") or fast.get("warm")):
-                return round(time.perf_counter() - self.t_start, 2)
+            warm = self.is_warm()
+            if warm is None:
+                return None
+            if warm:
+                return self.since_start()
             time.sleep(0.2)
         return None
 
@@ -222,6 +236,28 @@ def animate_once(svc: Service, wav: bytes, client=None) -> tuple[float, str, str
         if own:
             c.close()
     return seconds, job.get("status", f"http {r.status_code}"), job.get("id", "")
+
+
+def wait_all(services: list[Service], timeout: float = 180) -> dict[str, tuple[float, float | None]]:
+    """``{name: (ready_s, warm_s)}``: the services started together, each looked at in turn, so each
+    one's times are its own (waiting for one in full first would add its wait to the next one's);
+    ``warm_s`` None where a service does not report warmth or was not warm within ``timeout``."""
+    ready: dict[str, float] = {}
+    warm: dict[str, float | None] = {}
+    deadline = time.monotonic() + timeout
+    while len(warm) < len(services) and time.monotonic() < deadline:
+        for svc in services:
+            if svc.name not in ready and svc.is_ready():
+                ready[svc.name] = svc.since_start()
+            if svc.name in ready and svc.name not in warm:
+                state = svc.is_warm()
+                if state is None or state:
+                    warm[svc.name] = svc.since_start() if state else None
+        time.sleep(0.1)
+    missing = [svc for svc in services if svc.name not in ready]
+    if missing:
+        raise RuntimeError(f"{missing[0].name}: not ready in {timeout} s: {missing[0].tail()}")
+    return {svc.name: (ready[svc.name], warm.get(svc.name)) for svc in services}
 
 
 def _noop(_i: int = 0) -> int:
@@ -353,10 +389,10 @@ def run(out_dir: Path, quick: bool = False, baseline: Path | None = None, baseli
     try:
         for svc in services:
             svc.start()
+        for name, (ready, warm) in wait_all(services).items():
+            results.setdefault(name, {}).update({"ready_s": ready, "warm_s": warm})
         for svc in services:  # "first request after start": once ready (and warm, where it says so)
-            r = results.setdefault(svc.name, {})
-            r["ready_s"] = svc.wait_ready()
-            r["warm_s"] = svc.wait_warm()
+            r = results[svc.name]
             seconds, status, job_id = animate_once(svc, wav)
             r.update({"first_request_s": round(seconds, 3), "first_request_status": status,
                       "poll_job_id": job_id, "health": svc.health()})
