@@ -172,10 +172,14 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
         audio = audio if noise is None else add_noise(audio, noise, rng, "white")
         pred = _predict(ck, feat, style, audio, v.rec.num_frames)
         preds.append(pred)
-        per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep), pred))
+        per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep),
+                    M.error_breakdown(pred, v.rec.displacements, topology, v.keep)))
     frames = sum(s.frames for s, _ in per)
-    pooled = {k: float(sum(getattr(s, k) * s.frames for s, _ in per) / max(frames, 1))
-              for k in ("avd_l", "avd_f", "static_l", "static_f", "gap_corr", "gap_corr_best", "amp_ratio")}
+    pooled: dict[str, Any] = {k: float(sum(getattr(s, k) * s.frames for s, _ in per) / max(frames, 1))
+                              for k in ("avd_l", "avd_f", "static_l", "static_f", "gap_corr", "gap_corr_best",
+                                        "amp_ratio")}
+    pooled["breakdown"] = {k: float(sum(b[k] * s.frames for s, b in per) / max(frames, 1))
+                           for k in (per[0][1] if per else {})}
     pooled["ratio_l"] = pooled["avd_l"] / max(pooled["static_l"], 1e-9)
     pooled["ratio_f"] = pooled["avd_f"] / max(pooled["static_f"], 1e-9)
     pooled["best_lag"] = per[0][0].best_lag if per else 0
@@ -258,6 +262,8 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         results["by_base"][bname]["closure_recall"] = float(np.nanmean([r["closure"]["recall"] for r in rows]))
         results["by_base"][bname]["false_closures"] = float(np.nanmean([r["closure"]["false_closure_rate"] for r in rows]))
         results["by_base"][bname]["noisy_avd_l_change"] = float(np.mean([r["noisy_avd_l_change"] for r in rows]))
+        results["by_base"][bname]["breakdown"] = {
+            k: float(np.mean([r["clean"]["breakdown"][k] for r in rows])) for k in rows[0]["clean"]["breakdown"]}
     return results
 
 
@@ -323,12 +329,36 @@ def enroll_markdown(results: dict) -> str:
                   f"closure recall {s['closure_recall']:.2f} (>= 0.8), false closures {s['false_closures']:.2f} "
                   f"(<= 0.1), own-style gain {100 * s['own_style_gain']:.1f}% (>= 3%), 10 dB "
                   f"{100 * s['noisy_avd_l_change']:+.1f}% (within 10%)."]
+        lines += _breakdown(results, bname)
     if len(results["bases"]) > 1:
         lines += _comparison(results)
     files = sorted({f for p in results["persons"] for f in p.get("files", {}).values()})
     lines += ["", "Files: " + ", ".join(f"`{f}`" for f in files) + " (side-by-side MP4s carry the clips' audio "
               "and are not committed)."]
     return "\n".join(lines) + "\n"
+
+
+def _breakdown(results: dict, bname: str) -> list[str]:
+    """Markdown: where the lip error comes from (:func:`psfa.bench.metrics.error_breakdown`), per person;
+    nothing for results written before it existed."""
+    rows = []
+    for p in results["persons"]:
+        b = p["bases"][bname]["clean"].get("breakdown")
+        if not b:
+            return []
+        smooth = [k for k in b if k.startswith("smooth_")]
+        rows.append([p["name"], b["as_is"], b["session_mean"], b["oracle_offset"], b["oracle_gain"], b["gain"]]
+                    + [b[k] for k in smooth])
+    m = results["by_base"][bname].get("breakdown") or {}
+    smooth = [k for k in m if k.startswith("smooth_")]
+    rows.append(["**mean**", m["as_is"], m["session_mean"], m["oracle_offset"], m["oracle_gain"], m["gain"]]
+                + [m[k] for k in smooth])
+    return ["", "Where the lip error comes from (static ratios; the oracles use the tracked truth: diagnostics, "
+            "not scores): `session mean` = a face that does not move, at the session's own mean pose; `oracle "
+            "offset` = the predicted motion moved onto that mean pose; `oracle gain` = that motion scaled by the "
+            "least-squares `gain`; `smooth s` = the prediction smoothed in time (Gaussian, s frames).", "",
+            table(["person", "as is", "session mean", "oracle offset", "oracle gain", "gain"]
+                  + [f"smooth {k.removeprefix('smooth_')}" for k in smooth], rows)]
 
 
 def _comparison(results: dict) -> list[str]:

@@ -212,3 +212,54 @@ def motion_scores(pred: np.ndarray, gt: np.ndarray, identity: np.ndarray, topolo
     a_l, a_f = float(err[:, lips].mean()), float(err[:, face].mean())
     return MotionScores(a_l, a_f, s_l, s_f, a_l / max(s_l, 1e-9), a_f / max(s_f, 1e-9), pearson(gg, gp), best,
                         lag, float(gp.std() / max(float(gg.std()), 1e-9)), int(keep.sum()))
+
+
+def temporal_gaussian(motion: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """``motion (T, ...)`` smoothed along time with a Gaussian of ``sigma_frames`` (edges held)."""
+    if sigma_frames <= 0 or len(motion) < 2:
+        return np.asarray(motion, np.float32)
+    r = int(np.ceil(3 * sigma_frames))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_frames) ** 2)
+    k /= k.sum()
+    x = np.asarray(motion, np.float64)
+    padded = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)])
+    out = sum(w * padded[i:i + len(x)] for i, w in enumerate(k))
+    return np.asarray(out, np.float32)
+
+
+def error_breakdown(pred: np.ndarray, gt: np.ndarray, topology: Topology, keep: np.ndarray | None = None,
+                    sigmas: tuple[float, ...] = (1.0, 2.0)) -> dict:
+    """Where a prediction's lip error (AVD-L, ``pred``/``gt`` ``(T, N, 3)`` mm) comes from, as ratios to
+    the static neutral face (all-zero displacements), each changing one thing of the prediction:
+
+    - ``as_is``: the prediction itself (``ratio_l`` of :func:`motion_scores`);
+    - ``session_mean``: a static face at the session's own mean pose (the tracked mean displacement):
+      what a face that does not move reaches once it knows the person's average pose in this session;
+    - ``oracle_offset``: the prediction's motion around its own mean, moved onto the session's mean
+      pose (the error left by the dynamics alone);
+    - ``oracle_gain``: that, with the motion scaled by the least-squares gain (``gain``) on the lips
+      (the error left by timing and shape once offset and amplitude are known);
+    - ``smooth_<s>``: the prediction smoothed in time with a Gaussian of ``s`` frames.
+
+    Oracles use the ground truth and are diagnostics, not achievable scores."""
+    p, g = _common(pred, gt)
+    keep = np.ones(len(g), bool) if keep is None else np.asarray(keep[: len(g)], bool)
+    lips = topology.regions["lips"]
+    gl = g[:, lips].astype(np.float64)
+    pl = p[:, lips].astype(np.float64)
+
+    def ratio(x: np.ndarray) -> float:
+        return float(np.linalg.norm(x[keep] - gl[keep], axis=-1).mean())
+
+    static = float(np.linalg.norm(gl[keep], axis=-1).mean())
+    g_mean, p_mean = gl[keep].mean(0), pl[keep].mean(0)
+    motion = pl - p_mean
+    den = float(np.square(motion[keep]).sum())
+    gain = float((motion[keep] * (gl[keep] - g_mean)).sum() / den) if den > 0 else 0.0
+    out = {"as_is": ratio(pl), "session_mean": ratio(np.broadcast_to(g_mean, gl.shape)),
+           "oracle_offset": ratio(motion + g_mean), "oracle_gain": ratio(gain * motion + g_mean)}
+    for s in sigmas:
+        out[f"smooth_{s:g}"] = ratio(temporal_gaussian(pl, s))
+    scaled = {k: v / max(static, 1e-9) for k, v in out.items()}
+    scaled["gain"] = gain
+    return scaled

@@ -63,6 +63,9 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
         assert set(b["other_styles_avd_l"]) == {q["subject"] for q in res["persons"]} - {p["subject"]}
         assert np.isfinite(b["own_style_gain"]) and np.isfinite(b["noisy_avd_l_change"])
         assert (tmp_path / "out" / p["files"]["lip_gap"]).is_file()
+        parts = b["clean"]["breakdown"]
+        assert parts["as_is"] == pytest.approx(b["clean"]["ratio_l"], rel=1e-4)
+        assert parts["oracle_gain"] <= parts["oracle_offset"] + 1e-9
     assert "val_offset" in res["persons"][0] and "raw" in res["persons"][0]["bases"]["shipped"]
     again = run_enroll_protocol({"shipped": default_base_model()}, persons[:1] + persons[1:], tmp_path / "work",
                                 tmp_path / "out2", EnrollProtocolConfig(preset="tiny", render_seconds=1.0,
@@ -72,7 +75,7 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
     res.update({"machine": {"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1,
                             "load_average_1m": 0.0}, "seconds": 1.0})
     text = enroll_markdown(res)
-    assert "Grid A" in text and "static" in text
+    assert "Grid A" in text and "static" in text and "oracle gain" in text
 
 
 def _fake_run(base: str, persons=("a", "b")) -> dict:

@@ -63,3 +63,26 @@ def test_ordering_check_and_strict_json(tmp_path):
     path = write_results(tmp_path / "r.json", {"a": float("nan"), "b": [np.float32(1.5), math.inf]})
     assert json.loads(path.read_text()) == {"a": None, "b": [1.5, None]}
     assert fmt(float("nan")) == "n/a" and "| x |" in table(["x"], [[1]])
+
+
+def test_error_breakdown_separates_offset_gain_and_jitter(topo):
+    """Truth: a lip opening over time on top of a constant pose; predictions that get one thing wrong
+    each: the breakdown's oracles take exactly that thing away."""
+    t = 200
+    lips = topo.regions["lips"]
+    wave = np.sin(np.linspace(0, 12 * np.pi, t))
+    gt = np.zeros((t, topo.num_vertices, 3), np.float32)
+    gt[:, lips, 1] = 2.0 + 3.0 * wave[:, None]  # 2 mm mean pose + 3 mm motion
+    half = gt.copy()
+    half[:, lips, 1] = 1.5 * wave[:, None]  # right timing, half the motion, no mean pose
+    b = M.error_breakdown(half, gt, topo)
+    assert b["as_is"] > b["oracle_offset"] > b["oracle_gain"] == pytest.approx(0.0, abs=1e-6)
+    assert b["gain"] == pytest.approx(2.0, rel=1e-5)
+    assert b["session_mean"] < 1.0  # the mean pose alone beats the neutral face here
+    jitter = gt + np.random.default_rng(0).normal(0, 1.0, gt.shape).astype(np.float32) * np.isin(
+        np.arange(topo.num_vertices), lips)[None, :, None]
+    j = M.error_breakdown(jitter, gt, topo, sigmas=(1.0, 2.0))
+    assert j["smooth_1"] < j["as_is"] and j["smooth_2"] < j["as_is"]
+    assert M.error_breakdown(gt, gt, topo)["as_is"] == pytest.approx(0.0, abs=1e-6)
+    smooth = M.temporal_gaussian(np.ones((10, 3)), 2.0)
+    assert smooth.shape == (10, 3) and np.allclose(smooth, 1.0)
