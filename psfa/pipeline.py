@@ -12,7 +12,6 @@ import json
 import logging
 import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from psfa.files import atomic_write_json
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
 from psfa.inference.style import extract_style
+from psfa.progress import Progress
 from psfa.settings import get_settings
 from psfa.tracking import track
 from psfa.tracking.recording import Recording
@@ -37,8 +37,6 @@ from psfa.training.loop import train
 from psfa.training.presets import get_preset
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The CLI's progress bar behind the ``progress(stage, fraction)`` callbacks of the library."""
+"""The ``progress(stage, fraction)`` callback type of the library, and the CLI's progress bar behind it."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import contextlib
 import sys
 from collections.abc import Callable, Iterator
 
+#: ``progress(stage, fraction)``: ``stage`` names what runs, ``fraction`` in ``[0, 1]`` how far it is (each
+#: function that takes one documents its stages).
 Progress = Callable[[str, float], None]
 
 

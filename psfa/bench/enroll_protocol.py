@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,7 @@ from psfa.export.animation import Animation
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
 from psfa.pipeline import default_base_model, enroll
+from psfa.progress import Progress
 from psfa.render import render_mp4
 from psfa.settings import get_settings
 from psfa.tracking.recording import Recording
@@ -51,7 +51,6 @@ from psfa.training.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
 
-Progress = Callable[[str, float], None]
 PROTOCOL = Path(__file__).with_name("data") / "enroll_protocol.json"
 
 

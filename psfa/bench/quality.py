@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +16,9 @@ from psfa.bench.real import load_source, person_corpus, run_person, service_aux_
 from psfa.bench.report import write_markdown, write_results
 from psfa.bench.synthetic import run_synthetic
 from psfa.data.corpus import Corpus
+from psfa.progress import Progress
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 
 def run_quality(out_dir: Path, work_dir: Path, synthetic: SyntheticQualityConfig | None,

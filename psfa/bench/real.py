@@ -15,7 +15,6 @@ import logging
 import re
 import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from psfa.errors import UserError
 from psfa.export.animation import Animation
 from psfa.inference.generate import audio_to_windows
 from psfa.pipeline import default_aux_corpus, enroll
+from psfa.progress import Progress
 from psfa.render import render_mp4
 from psfa.settings import get_settings
 from psfa.topology import get_topology
@@ -43,8 +43,6 @@ from psfa.tracking.recording import Recording
 from psfa.training.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 _RANGE = re.compile(r"^(?P<path>.+?)@(?P<a>\d+(?:\.\d+)?)[-:](?P<b>\d+(?:\.\d+)?)$")
 

@@ -15,7 +15,6 @@ import os
 import shutil
 import time
 import traceback
-from collections.abc import Callable
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -26,11 +25,10 @@ from psfa.bench.network import measure_network, precision_error
 from psfa.bench.report import write_markdown, write_results
 from psfa.bench.speed_report import headline_rows, speed_markdown
 from psfa.pipeline import default_base_model
+from psfa.progress import Progress
 from psfa.settings import get_settings
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 
 def topic_module_name(topic: str) -> str:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,11 +24,10 @@ from psfa.bench.config import SyntheticQualityConfig
 from psfa.bench.variants import TrainedVariant, audio_driven, clip_windows, motion_swap, style_code_of, train_variant
 from psfa.data.corpus import Corpus
 from psfa.data.synth import SynthConfig, corpus_subjects, restyle, synthesize_corpus
+from psfa.progress import Progress
 from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 #: espeak-ng phoneme names of the bilabials (the generator's exact timings).
 ESPEAK_BILABIALS = ("p", "b", "m")

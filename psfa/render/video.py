@@ -10,7 +10,6 @@ Modes:
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 
 from psfa.errors import UserError
 from psfa.export.animation import Animation
+from psfa.progress import Progress
 from psfa.render.encoder import EncoderConfig, Mp4Writer
 from psfa.render.gl import RenderUnavailable
 from psfa.render.overlay import Blender, colorbar_strip, colormap_lut, map_errors, nice_ceiling, text_overlay
@@ -27,8 +27,6 @@ from psfa.render.software import SoftwareFaceRenderer
 log = logging.getLogger(__name__)
 
 MODES = ("shaded", "wireframe", "side_by_side")
-
-Progress = Callable[[str, float], None]
 
 
 @dataclass(frozen=True)

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from psfa.errors import InputMediaError
+from psfa.progress import Progress
 from psfa.topology import get_topology
 from psfa.topology.mediapipe import MEAN_IPD_MM, NUM_VERTICES, landmarks_to_points
 from psfa.tracking import geometry as geo
@@ -31,8 +31,6 @@ from psfa.tracking.recording import Recording
 from psfa.tracking.smoothing import closure_lift_mm, get_smoothing, jitter_mm, smooth_motion, smooth_series
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 #: Fraction of tracked frames (lowest inner-lip gap) whose median is the identity mesh.
 CLOSED_MOUTH_QUANTILE = 0.2

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from psfa.errors import UserError
 from psfa.inference.offset import model_lag_ms
 from psfa.inference.style import subject_styles
 from psfa.models.joint import JointModel, build_model
+from psfa.progress import Progress
 from psfa.topology import Topology, get_topology
 from psfa.training.basis import collect_frames, pca_basis
 from psfa.training.card import write_model_card
@@ -28,8 +28,6 @@ from psfa.training.presets import TrainConfig
 from psfa.training.step import train_step
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 
 @dataclass
