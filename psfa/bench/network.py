@@ -24,8 +24,6 @@ from psfa.training.presets import get_preset
 
 log = logging.getLogger(__name__)
 
-FPS = 25.0
-
 
 def _median_seconds(fn, repeats: int) -> float:
     """Best of ``repeats`` timed calls after a warm-up: on a shared machine the fastest run is the one

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.audio.frames import FPS
 from psfa.bench.machine import describe, markdown_header
 from psfa.export import write
 from psfa.export.animation import Animation
@@ -32,7 +33,6 @@ from psfa.topology import get_topology
 log = logging.getLogger(__name__)
 
 SECONDS = 10.0
-FPS = 25.0
 
 
 def synthetic_animation(seconds: float = SECONDS, seed: int = 0):  # -> Animation

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from psfa.audio.frames import FPS
 
-FPS = 25.0
+log = logging.getLogger(__name__)
 
 
 def _pyplot():

@@ -7,10 +7,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from psfa.audio.frames import FPS
 from psfa.audio.transcript import normalise_transcript
 
-#: Motion frame rate of every clip (the paper's 25 fps).
-FPS = 25.0
 #: Audio sample rate of every clip (mono).
 SAMPLE_RATE = 16000
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE
 from psfa.audio.features import get_featurizer
-from psfa.audio.frames import HOP
+from psfa.audio.frames import FPS, HOP
 from psfa.audio.windows import audio_windows
 from psfa.errors import UserError
 from service.streaming.config import LOOKAHEAD_MS
@@ -36,8 +36,7 @@ from service.streaming.parts import part_stream
 
 #: samples per 25 fps video frame (two feature hops)
 ALIGN = 2 * HOP
-#: video frames per second, feature frames per video frame
-FPS = 25.0
+#: feature frames per video frame
 _FEATURES_PER_FRAME = 2
 #: a video frame's window reaches this many feature frames past its centre frame (W = 16: 160 ms)
 _WINDOW_REACH = 8

@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE
+from psfa.audio.frames import FPS
 from psfa.inference.generate import StreamingDecoder
-from service.streaming.features import FPS, IncrementalWindows
+from service.streaming.features import IncrementalWindows
 
 
 def pcm16_to_float(data: bytes) -> np.ndarray:
