@@ -19,8 +19,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 ROOT = Path(os.environ.get("PSFA_DAG_ROOT", REPO)).resolve()
 
-#: Modules any unit may import: errors, atomic file writes, a statistics helper, the version.
-FOUNDATION = {"psfa", "errors", "files", "stats"}
+#: Modules any unit may import: errors, atomic file writes, a statistics helper, mesh geometry, the version.
+FOUNDATION = {"psfa", "errors", "files", "stats", "geometry"}
 
 #: unit -> the units it may import (besides FOUNDATION), bottom to top. Keep docs/architecture.md in step.
 ALLOWED: dict[str, set[str]] = {
@@ -28,6 +28,7 @@ ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "files": set(),
     "stats": set(),
+    "geometry": set(),
     "settings": set(),
     "progress": set(),
     "streaming": set(),

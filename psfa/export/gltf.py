@@ -23,6 +23,7 @@ import psfa
 from psfa.export.animation import Animation, AnimationError
 from psfa.export.morph import MorphBasis, morph_basis, project_onto
 from psfa.export.wav import write_wav
+from psfa.geometry import vertex_normals
 
 log = logging.getLogger(__name__)
 
@@ -81,17 +82,6 @@ class _BinaryBuilder:
         return b"".join(self.chunks)
 
 
-def _vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    v = vertices.astype(np.float64)
-    fn = np.cross(v[triangles[:, 1]] - v[triangles[:, 0]], v[triangles[:, 2]] - v[triangles[:, 0]])
-    vn = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(vn, triangles[:, c], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    vn = np.where(norm > 1e-12, vn / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
-    return vn.astype(np.float32)
-
-
 def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio_uri: str | None,
                target_names: list[str] | None = None,
                basis_kind: str = "uncentred PCA of the sequence",
@@ -100,7 +90,7 @@ def build_gltf(animation: Animation, basis: MorphBasis, config: GlbConfig, audio
     b = _BinaryBuilder()
     ident = (animation.identity * MM_TO_M).astype(np.float32)
     pos = b.add(ident, "VEC3", _FLOAT, _ARRAY_BUFFER, min_max=True)
-    nrm = b.add(_vertex_normals(ident, animation.triangles), "VEC3", _FLOAT, _ARRAY_BUFFER)
+    nrm = b.add(vertex_normals(ident, animation.triangles).astype(np.float32), "VEC3", _FLOAT, _ARRAY_BUFFER)
     big = animation.num_vertices > 65535
     idx = b.add(animation.triangles.astype(np.uint32 if big else np.uint16).reshape(-1), "SCALAR",
                 _UNSIGNED_INT if big else _UNSIGNED_SHORT, _ELEMENT_ARRAY_BUFFER, min_max=False)

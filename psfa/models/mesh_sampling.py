@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from psfa.geometry import vertex_normals
+
 
 @dataclass(frozen=True)
 class MeshLevel:
@@ -217,19 +219,6 @@ def _barycentric_up(fine: np.ndarray, coarse: np.ndarray, coarse_tris: np.ndarra
             cols.append(int(coarse_tris[f, k]))
             vals.append(float(w[f, k]))
     return np.asarray(rows, np.int64), np.asarray(cols, np.int64), np.asarray(vals, np.float32)
-
-
-def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(N, 3)`` (+z where a vertex has no face)."""
-    nrm = np.zeros_like(vertices, dtype=np.float64)
-    if len(triangles):
-        v = vertices[triangles]
-        fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        for c in range(3):
-            np.add.at(nrm, triangles[:, c], fn)
-    length = np.linalg.norm(nrm, axis=1, keepdims=True)
-    out = np.where(length > 1e-12, nrm / np.maximum(length, 1e-12), np.array([0.0, 0.0, 1.0]))
-    return out
 
 
 def spiral_indices(vertices: np.ndarray, triangles: np.ndarray, length: int, edges: np.ndarray | None = None

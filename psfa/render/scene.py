@@ -13,8 +13,8 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse
 
+from psfa.geometry import vertex_normals
 from psfa.render import gl
 
 log = logging.getLogger(__name__)
@@ -182,22 +182,6 @@ def smooth_silhouette(image: np.ndarray, background: np.ndarray) -> np.ndarray:
     return out
 
 
-class VertexNormals:
-    """Area-weighted smooth vertex normals for fixed triangles, as one sparse product per frame."""
-
-    def __init__(self, triangles: np.ndarray, num_vertices: int) -> None:
-        f = len(triangles)
-        self._tri = triangles
-        self._gather = scipy.sparse.csr_matrix(
-            (np.ones(3 * f), (triangles.reshape(-1), np.repeat(np.arange(f), 3))), shape=(num_vertices, f))
-
-    def __call__(self, vertices: np.ndarray) -> np.ndarray:
-        """``(N, 3)`` positions -> ``(N, 3)`` float32 unit normals."""
-        v = vertices[self._tri]
-        vn = self._gather @ np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
-
-
 class FaceRenderer:
     """Renders meshes of one topology into ``size x size`` RGB frames.
 
@@ -220,7 +204,6 @@ class FaceRenderer:
         self._GL = GL
         self._tri = np.asarray(triangles, dtype=np.int64)
         self._corners = self._tri.reshape(-1)
-        self._normals = VertexNormals(self._tri, identity.shape[0])
         self._data = np.zeros((len(self._corners), self._STRIDE), np.float32)
         self._data[:, 9:12] = np.tile(np.eye(3, dtype=np.float32), (len(self._tri), 1))
         try:
@@ -268,7 +251,7 @@ class FaceRenderer:
         d = self._data
         d[:, 0:3] = v[self._corners]
         if lit:
-            d[:, 3:6] = self._normals(v)[self._corners]
+            d[:, 3:6] = vertex_normals(v, self._tri)[self._corners]
         if colors is not None:
             d[:, 6:9] = np.asarray(colors, np.float32)[self._corners]
         if self._ctx is None:

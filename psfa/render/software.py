@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from psfa.render.scene import LIGHT_DIRECTIONS, RenderConfig, VertexNormals, camera_matrices, smooth_silhouette
+from psfa.geometry import vertex_normals
+from psfa.render.scene import LIGHT_DIRECTIONS, RenderConfig, camera_matrices, smooth_silhouette
 
 
 class SoftwareFaceRenderer:
@@ -20,7 +21,6 @@ class SoftwareFaceRenderer:
     def __init__(self, identity: np.ndarray, triangles: np.ndarray, config: RenderConfig | None = None) -> None:
         self.config = cfg = config or RenderConfig()
         self._tri = np.asarray(triangles, dtype=np.int64)
-        self._normals = VertexNormals(self._tri, identity.shape[0])
         mvp, eye = camera_matrices(np.asarray(identity, np.float64), cfg)
         self._mvp, self._eye = mvp.astype(np.float64), eye.astype(np.float64)
         dirs = np.asarray(LIGHT_DIRECTIONS, np.float64)
@@ -79,7 +79,7 @@ class SoftwareFaceRenderer:
 
     def _vertex_colors(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lit colour per vertex, front and back side (Gouraud shading: lighting at the vertices)."""
-        n = self._normals(v).astype(np.float64)
+        n = vertex_normals(v, self._tri)
         view = self._eye - v
         view /= np.linalg.norm(view, axis=1, keepdims=True)
         base = np.asarray(self.config.skin)
