@@ -25,6 +25,7 @@ import torch
 from psfa.audio.features import get_featurizer
 from psfa.audio.transcript import normalise_transcript
 from psfa.audio.windows import audio_windows
+from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.articulation import rig_for
 from psfa.data.corpus import Corpus
 from psfa.data.features import corpus_features
@@ -37,7 +38,7 @@ from psfa.pipeline import default_base_model, enroll
 from psfa.topology import get_topology
 from psfa.tracking.recording import Recording
 from psfa.training.checkpoint import load_checkpoint
-from psfa.training.loop import initial_model, make_sampler, train
+from psfa.training.loop import train
 from psfa.training.presets import apply_ablation, get_preset
 from psfa.training.step import train_step
 
@@ -108,30 +109,20 @@ def sgemm_rate(n: int = 1024, repeats: int = 5) -> float:
 
 
 def train_throughput(corpus_dir: Path, steps: int) -> dict:
-    """Windows per second of the joint two-pass training step (real sampler batches)."""
-    corpus = Corpus(corpus_dir)
-    topo = get_topology(corpus.topology)
-    feat = get_featurizer("logmel")
+    """Windows per second of the joint two-pass training step (real sampler batches), each preset's
+    network from scratch with the featurizer it reads (:func:`psfa.bench.train_setup.step_setup`)."""
     out = {}
     for name in ("paper", "fast"):
-        cfg = replace(get_preset(name), init="scratch")
-        sampler = make_sampler([corpus], feat, cfg, None)
-        model, cfg = initial_model(cfg, [corpus], topo, len(sampler.subjects), None, None)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-        lips = torch.as_tensor(topo.lip_pairs)
-        times, n = [], 0
-        it = iter(sampler)
-        while n < steps + 1:
-            try:
-                batch = next(it)
-            except StopIteration:
-                it = iter(sampler)
-                continue
+        setup = step_setup(corpus_dir, name)
+        cfg = setup.config
+        batches = endless_batches(setup.sampler)
+        times = []
+        for n in range(steps + 1):
+            batch = next(batches)
             t = time.perf_counter()
-            train_step(model, batch, cfg, opt, lips)
+            train_step(setup.model, batch, cfg, setup.optimizer, setup.lip_pairs)
             if n:  # the first step warms up
                 times.append((time.perf_counter() - t, 2 * batch.motion_i.shape[0]))
-            n += 1
         per = [w / s for s, w in times]
         out[name] = {"windows_per_second_median": round(statistics.median(per), 2), "steps": len(per),
                      "windows_per_step": int(times[0][1]), "window_frames": cfg.window + cfg.history}

@@ -17,21 +17,16 @@ import logging
 import os
 import statistics
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from psfa.audio.features import get_featurizer
 from psfa.bench.machine import describe, markdown_header
 from psfa.bench.report import table, write_markdown, write_results
-from psfa.data.corpus import Corpus
+from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.synth import make_corpus
-from psfa.models.dropout import use_torch_dropout
-from psfa.topology import get_topology
-from psfa.training.loop import initial_model, make_sampler
-from psfa.training.presets import BASE_FEATURE_DIM, BASE_FEATURIZER, get_preset
 from psfa.training.step import train_step
 
 log = logging.getLogger(__name__)
@@ -93,31 +88,11 @@ class ProfileConfig:
     the baseline before it), each profiled in the same run."""
 
 
-def _setup(corpus_dir: Path, preset: str, dropout: str = "byte"):
-    corpus = Corpus(corpus_dir)
-    topo = get_topology(corpus.topology)
-    cfg = replace(get_preset(preset), init="scratch", frozen=())
-    if cfg.model.audio.feature_dim == BASE_FEATURE_DIM:  # `fast` fine-tunes the base: its features
-        cfg = replace(cfg, featurizer=BASE_FEATURIZER)
-    sampler = make_sampler([corpus], get_featurizer(cfg.featurizer), cfg, None)
-    model, cfg = initial_model(cfg, [corpus], topo, len(sampler.subjects), None, None)
-    if dropout == "torch":
-        use_torch_dropout(model)
-    elif dropout != "byte":
-        raise ValueError(f"dropout must be 'byte' or 'torch', got {dropout!r}")
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    return model, cfg, opt, torch.as_tensor(topo.lip_pairs), sampler
-
-
-def _batches(sampler):
-    while True:
-        yield from sampler
-
-
 def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int, dropout: str = "byte") -> dict:
     """Windows/s of ``steps`` unprofiled steps and the profile of ``steps`` more, for one preset."""
-    model, cfg, opt, lips, sampler = _setup(corpus_dir, preset, dropout)
-    batches = _batches(sampler)
+    s = step_setup(corpus_dir, preset, dropout)
+    model, cfg, opt, lips = s.model, s.config, s.optimizer, s.lip_pairs
+    batches = endless_batches(s.sampler)
     train_step(model, next(batches), cfg, opt, lips)  # warm-up
     rates, windows = [], 0
     for _ in range(steps):
