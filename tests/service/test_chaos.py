@@ -30,6 +30,7 @@ from pathlib import Path
 import httpx
 import pytest
 from sqlalchemy import func, select
+from svc_enroll import enroll_until_tracked, job_log_messages
 from svc_procs import Proc, RedisServer, base_env, free_port, python, send_slowly, wait_until
 from test_api_idempotency_races import N, _fire, _statuses
 from test_api_supervised_worker import _seed
@@ -38,8 +39,6 @@ from service.registry.models import TERMINAL, Artifact, Job, StyleVersion, Subje
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-#: progress stages of an enroll job once its tracking is stored
-AFTER_TRACKING = ("prepare", "train", "style", "register", "preview")
 LONG_TEXT = "the quick brown fox jumps over the lazy dog " * 6
 #: body pacing of the service under test: a slow loris is cut after about GRACE + IDLE seconds
 IDLE_S, GRACE_S = 2.0, 2.0
@@ -265,20 +264,12 @@ def test_kill9_worker_mid_animate_is_retried_to_success(chaos: Chaos, observed: 
 def test_kill9_worker_mid_enroll_is_retried_to_success(chaos: Chaos, short_clip: Path, observed: dict) -> None:
     first = chaos.worker_ready()
     assert first, chaos.logs()
-    with open(short_clip, "rb") as f:
-        r = httpx.post(chaos.url + "/v1/subjects", headers=chaos.headers, timeout=60,
-                       data={"name": "ted", "preset": "tiny"}, files={"video": ("ted.mp4", f, "video/mp4")})
-    assert r.status_code == 201, r.text
-    subject_id, job_id = r.json()["subject"]["id"], r.json()["job"]["id"]
-    at_kill = chaos.wait_job(job_id, until=lambda j: j["status"] in TERMINAL or (
-        j["status"] == "running" and j["progress"]["stage"] in AFTER_TRACKING), timeout=180)
-    assert at_kill["status"] == "running", at_kill
+    subject_id, job_id, at_kill = enroll_until_tracked(chaos, short_clip)
     os.kill(first["pid"], signal.SIGKILL)
     killed = time.monotonic()
     job = chaos.wait_job(job_id, timeout=240)
     assert job["status"] == "succeeded" and job["attempts"] == 2, (job, chaos.logs())
-    logs = [e["message"] for e in httpx.get(f"{chaos.url}/v1/jobs/{job_id}/logs", headers=chaos.headers,
-                                             timeout=10).json()["items"]]
+    logs = job_log_messages(chaos, job_id)
     assert any("died; its lease was expired" in m for m in logs), "\n".join(logs)
     assert any("reusing the tracking" in m for m in logs), "\n".join(logs)
     assert chaos.count(StyleVersion, StyleVersion.subject_id == subject_id) == 1

@@ -16,15 +16,13 @@ import httpx
 import numpy as np
 import pytest
 from sqlalchemy import select
+from svc_enroll import enroll_until_tracked, job_log_messages
 from svc_procs import MotoS3, Proc, RedisServer, base_env, postgres_schema, python, wait_until
 
 from service.registry.db import Registry
-from service.registry.models import Artifact, Job
+from service.registry.models import TERMINAL, Artifact, Job
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-TERMINAL = ("succeeded", "failed", "canceled")
-#: progress stages of an enroll job once its tracking is stored
-AFTER_TRACKING = ("prepare", "train", "style", "register", "preview")
 
 
 class Cluster:
@@ -136,14 +134,7 @@ def test_api_and_two_workers_share_only_redis_postgres_and_s3(cluster: Cluster, 
     wait_until(lambda: cluster.live_workers() >= 2, 90, "the API ready with two live workers", 0.3, cluster.logs)
 
     # enroll; kill -9 the worker that runs it once its tracking is stored (in S3, not on its disk)
-    with open(short_clip, "rb") as f:
-        r = httpx.post(cluster.url + "/v1/subjects", headers=cluster.headers, timeout=60,
-                       data={"name": "ted", "preset": "tiny"}, files={"video": ("ted.mp4", f, "video/mp4")})
-    assert r.status_code == 201, r.text
-    subject_id, job_id = r.json()["subject"]["id"], r.json()["job"]["id"]
-    at_kill = cluster.wait_job(job_id, until=lambda j: j["status"] in TERMINAL or (
-        j["status"] == "running" and j["progress"]["stage"] in AFTER_TRACKING), timeout=180)
-    assert at_kill["status"] == "running", at_kill
+    subject_id, job_id, at_kill = enroll_until_tracked(cluster, short_clip)
     first = cluster.worker_of(job_id)
     victim = first.split("@", 1)[0]
     assert victim in workers, first
@@ -154,7 +145,7 @@ def test_api_and_two_workers_share_only_redis_postgres_and_s3(cluster: Cluster, 
     job = cluster.wait_job(job_id, timeout=180)
     assert job["status"] == "succeeded", (job["error"], cluster.logs())
     assert job["attempts"] == 2 and cluster.worker_of(job_id).startswith(f"{survivor}@"), cluster.worker_of(job_id)
-    logs = [e["message"] for e in cluster.get(f"/v1/jobs/{job_id}/logs").json()["items"]]
+    logs = job_log_messages(cluster, job_id)
     assert any("was lost" in m for m in logs), "\n".join(logs)
     # the dead worker's tracking, from S3
     assert any("reusing the tracking" in m for m in logs), (at_kill["progress"], "\n".join(logs))
