@@ -69,7 +69,7 @@ def _load_recording(source, work_dir: Path, transcript: str | None, progress: Pr
     if isinstance(source, Recording):
         return source
     path = Path(source)
-    if path.is_dir() and (path / "recording.npz").is_file():
+    if Recording.is_folder(path):
         return Recording.load(path)
     if not path.is_file():
         raise InputMediaError(f"{path} is neither a video file nor a recording folder", code="not-a-video")

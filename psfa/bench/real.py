@@ -87,7 +87,7 @@ class Person:
 def track_cached(path: Path, cache: Path):
     """Track ``path`` once; later calls load the saved recording. A recording folder loads as is."""
     path = Path(path)
-    if path.is_dir() and (path / "recording.npz").is_file():
+    if Recording.is_folder(path):
         rec = Recording.load(path)
         ensure_transcript(rec)
         return rec
@@ -96,7 +96,7 @@ def track_cached(path: Path, cache: Path):
     st = path.stat()
     key = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{int(st.st_mtime)}".encode()).hexdigest()[:12]
     folder = cache / f"{path.stem}-{key}"
-    if (folder / "recording.npz").is_file():
+    if Recording.is_folder(folder):
         rec = Recording.load(folder)
     else:
         rec = track(path, out_dir=folder, config=TrackConfig(min_seconds=1.0, max_seconds=600.0))

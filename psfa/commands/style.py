@@ -24,9 +24,9 @@ def load_motion(path: Path, clip_id: str | None):
     """``(displacements (T, N, 3), topology name, subject)`` from a recording, corpus clip or corpus."""
     import numpy as np
 
-    if path.is_dir() and (path / "recording.npz").is_file():
-        from psfa.tracking.recording import Recording, RecordingError
+    from psfa.tracking.recording import Recording, RecordingError
 
+    if Recording.is_folder(path):
         try:
             rec = Recording.load(path)
         except RecordingError as exc:

@@ -100,6 +100,12 @@ class Recording:
         return (np.einsum("tij,tnj->tni", m[:, :3, :3], v) + m[:, None, :3, 3]).astype(np.float32)
 
     # Persistence --------------------------------------------------------------------------------
+    @staticmethod
+    def is_folder(path: Path | str) -> bool:
+        """Whether ``path`` is a recording folder (:meth:`save`'s: it holds ``recording.npz``)."""
+        path = Path(path)
+        return path.is_dir() and (path / "recording.npz").is_file()
+
     def save(self, directory: Path | str) -> Path:
         """Write ``recording.npz`` and ``meta.json`` into ``directory`` (created); returns it."""
         directory = Path(directory)

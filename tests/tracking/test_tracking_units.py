@@ -119,6 +119,14 @@ def test_recording_validates(tmp_path: Path) -> None:
         Recording.load(tmp_path / "missing")
 
 
+def test_a_recording_folder_is_one_that_holds_recording_npz(tmp_path: Path) -> None:
+    saved = _recording(100).save(tmp_path / "r")
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "clip.mp4").write_bytes(b"not a folder")
+    assert Recording.is_folder(saved) and Recording.is_folder(str(saved))
+    assert not any(Recording.is_folder(tmp_path / p) for p in ("empty", "clip.mp4", "missing", "r/recording.npz"))
+
+
 def test_asr_helpers() -> None:
     words = [("a", 0.0, 0.4), ("b", 0.5, 1.0), ("c", 1.9, 2.2)]
     assert words_between(words, 0.0, 1.5) == "a b" and words_between(words, 1.5, 3.0) == "c"
