@@ -119,11 +119,7 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     clips = rec.to_clips(subject_id)
     if not clips:
         raise InputMediaError("the recording holds no usable speech segment", code="too-short")
-    corpus_dir = work_dir / "corpus"
-    shutil.rmtree(corpus_dir, ignore_errors=True)
-    subject_corpus = Corpus.create(corpus_dir, rec.topology)
-    for clip in clips:
-        subject_corpus.add(clip)
+    subject_corpus = Corpus.rebuild(work_dir / "corpus", rec.topology, clips)
     corpora = [subject_corpus]
     if config.replay_aux and not config.subject_only:
         aux = [c if isinstance(c, Corpus) else Corpus(c) for c in aux_corpora]

@@ -13,7 +13,6 @@ import hashlib
 import json
 import logging
 import re
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -169,14 +168,12 @@ def enroll_variant(person: Person, train_recs: list, aux: list[Corpus], work: Pa
 
 def person_corpus(person: Person, recordings: list, root: Path) -> Corpus:
     """The person's training clips as a corpus (rebuilt every run)."""
-    shutil.rmtree(root, ignore_errors=True)
-    corpus = Corpus.create(root, recordings[0].topology)
     clips = []
     for k, (src, rec) in enumerate(zip(person.train, recordings)):
         clips += rec.to_clips(person.subject_id, name=f"{src.path.stem}-{k}")
+    corpus = Corpus.rebuild(root, recordings[0].topology, clips)  # before the check, as it always was
     if not clips:
         raise UserError(f"{person.name}: the training videos hold no usable speech segment")
-    corpus.add_many(clips)
     return corpus
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,6 +78,15 @@ class Corpus:
         if meta is not None:
             atomic_write_json(root / "meta.json", meta)
         return cls(root)
+
+    @classmethod
+    def rebuild(cls, root: Path | str, topology: str, clips: Iterable[Clip]) -> Corpus:
+        """A corpus at ``root`` holding exactly ``clips`` (e.g. a recording's :meth:`to_clips`): whatever
+        was at ``root`` is removed first."""
+        shutil.rmtree(root, ignore_errors=True)
+        corpus = cls.create(root, topology)
+        corpus.add_many(clips)
+        return corpus
 
     def add(self, clip: Clip) -> ClipInfo:
         """Store a clip (replacing one with the same id) and update the index."""

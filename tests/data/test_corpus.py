@@ -24,6 +24,19 @@ def test_roundtrip(tmp_path) -> None:
     assert Corpus(tmp_path / "c").subjects == ["s1"]
 
 
+def test_rebuild_holds_exactly_the_new_clips(tmp_path) -> None:
+    stale = _clip(sentence="old")
+    stale.topology = "other"
+    Corpus.create(tmp_path / "c", "other").add(stale)
+    (tmp_path / "c" / "features").mkdir()  # a stale feature cache goes too
+    c = Corpus.rebuild(tmp_path / "c", "toy", [_clip(sentence="b"), _clip(sentence="a")])
+    back = Corpus(tmp_path / "c")
+    assert back.topology == c.topology == "toy" and [i.id for i in back.infos] == ["s1__a", "s1__b"]
+    assert sorted(p.name for p in (tmp_path / "c" / "clips").iterdir()) == ["s1__a.npz", "s1__b.npz"]
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["clips", "index.json"]
+    assert Corpus.rebuild(tmp_path / "c", "toy", []).infos == []
+
+
 def test_errors(tmp_path) -> None:
     with pytest.raises(CorpusError, match="not a corpus"):
         Corpus(tmp_path)
