@@ -12,7 +12,6 @@ import json
 import logging
 import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from psfa.files import atomic_write_json
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
 from psfa.inference.style import extract_style
+from psfa.progress import Progress
 from psfa.settings import get_settings
 from psfa.tracking import track
 from psfa.tracking.recording import Recording
@@ -37,8 +37,6 @@ from psfa.training.loop import train
 from psfa.training.presets import get_preset
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 
 @dataclass
@@ -71,7 +69,7 @@ def _load_recording(source, work_dir: Path, transcript: str | None, progress: Pr
     if isinstance(source, Recording):
         return source
     path = Path(source)
-    if path.is_dir() and (path / "recording.npz").is_file():
+    if Recording.is_folder(path):
         return Recording.load(path)
     if not path.is_file():
         raise InputMediaError(f"{path} is neither a video file nor a recording folder", code="not-a-video")
@@ -121,11 +119,7 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     clips = rec.to_clips(subject_id)
     if not clips:
         raise InputMediaError("the recording holds no usable speech segment", code="too-short")
-    corpus_dir = work_dir / "corpus"
-    shutil.rmtree(corpus_dir, ignore_errors=True)
-    subject_corpus = Corpus.create(corpus_dir, rec.topology)
-    for clip in clips:
-        subject_corpus.add(clip)
+    subject_corpus = Corpus.rebuild(work_dir / "corpus", rec.topology, clips)
     corpora = [subject_corpus]
     if config.replay_aux and not config.subject_only:
         aux = [c if isinstance(c, Corpus) else Corpus(c) for c in aux_corpora]

@@ -19,8 +19,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 ROOT = Path(os.environ.get("PSFA_DAG_ROOT", REPO)).resolve()
 
-#: Modules any unit may import: errors, atomic file writes, a statistics helper, the version.
-FOUNDATION = {"psfa", "errors", "files", "stats"}
+#: Modules any unit may import: errors, atomic file writes, a statistics helper, mesh geometry, the version.
+FOUNDATION = {"psfa", "errors", "files", "stats", "geometry"}
 
 #: unit -> the units it may import (besides FOUNDATION), bottom to top. Keep docs/architecture.md in step.
 ALLOWED: dict[str, set[str]] = {
@@ -28,6 +28,7 @@ ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "files": set(),
     "stats": set(),
+    "geometry": set(),
     "settings": set(),
     "progress": set(),
     "streaming": set(),
@@ -36,14 +37,14 @@ ALLOWED: dict[str, set[str]] = {
     "data": {"audio", "topology"},
     "models": set(),
     "inference": {"audio", "models"},
-    "training": {"audio", "data", "inference", "models", "topology"},
-    "tracking": {"audio", "data", "topology"},
+    "training": {"audio", "data", "inference", "models", "progress", "topology"},
+    "tracking": {"audio", "data", "progress", "topology"},
     "export": {"topology"},
-    "render": {"export", "topology"},
-    "pipeline": {"audio", "data", "export", "inference", "settings", "tracking", "training"},
+    "render": {"export", "progress", "topology"},
+    "pipeline": {"audio", "data", "export", "inference", "progress", "settings", "tracking", "training"},
     "doctor": {"audio", "settings"},
-    "bench": {"audio", "data", "export", "inference", "models", "pipeline", "render", "settings", "topology",
-              "tracking", "training"},
+    "bench": {"audio", "data", "export", "inference", "models", "pipeline", "progress", "render", "settings",
+              "topology", "tracking", "training"},
     "commands": {"audio", "bench", "data", "doctor", "export", "inference", "pipeline", "progress", "render",
                  "settings", "streaming", "topology", "tracking", "training"},
     "cli": {"commands"},

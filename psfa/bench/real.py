@@ -13,9 +13,7 @@ import hashlib
 import json
 import logging
 import re
-import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +31,7 @@ from psfa.errors import UserError
 from psfa.export.animation import Animation
 from psfa.inference.generate import audio_to_windows
 from psfa.pipeline import default_aux_corpus, enroll
+from psfa.progress import Progress
 from psfa.render import render_mp4
 from psfa.settings import get_settings
 from psfa.topology import get_topology
@@ -43,8 +42,6 @@ from psfa.tracking.recording import Recording
 from psfa.training.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[str, float], None]
 
 _RANGE = re.compile(r"^(?P<path>.+?)@(?P<a>\d+(?:\.\d+)?)[-:](?P<b>\d+(?:\.\d+)?)$")
 
@@ -89,7 +86,7 @@ class Person:
 def track_cached(path: Path, cache: Path):
     """Track ``path`` once; later calls load the saved recording. A recording folder loads as is."""
     path = Path(path)
-    if path.is_dir() and (path / "recording.npz").is_file():
+    if Recording.is_folder(path):
         rec = Recording.load(path)
         ensure_transcript(rec)
         return rec
@@ -98,7 +95,7 @@ def track_cached(path: Path, cache: Path):
     st = path.stat()
     key = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{int(st.st_mtime)}".encode()).hexdigest()[:12]
     folder = cache / f"{path.stem}-{key}"
-    if (folder / "recording.npz").is_file():
+    if Recording.is_folder(folder):
         rec = Recording.load(folder)
     else:
         rec = track(path, out_dir=folder, config=TrackConfig(min_seconds=1.0, max_seconds=600.0))
@@ -171,14 +168,12 @@ def enroll_variant(person: Person, train_recs: list, aux: list[Corpus], work: Pa
 
 def person_corpus(person: Person, recordings: list, root: Path) -> Corpus:
     """The person's training clips as a corpus (rebuilt every run)."""
-    shutil.rmtree(root, ignore_errors=True)
-    corpus = Corpus.create(root, recordings[0].topology)
     clips = []
     for k, (src, rec) in enumerate(zip(person.train, recordings)):
         clips += rec.to_clips(person.subject_id, name=f"{src.path.stem}-{k}")
+    corpus = Corpus.rebuild(root, recordings[0].topology, clips)  # before the check, as it always was
     if not clips:
         raise UserError(f"{person.name}: the training videos hold no usable speech segment")
-    corpus.add_many(clips)
     return corpus
 
 
