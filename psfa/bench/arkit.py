@@ -36,6 +36,7 @@ from psfa.bench.machine import cpu_model
 from psfa.bench.real import track_cached
 from psfa.export.animation import Animation
 from psfa.export.arkit import ArkitSolver, SolverConfig, build_basis, solve_animation
+from psfa.export.arkit.face import features, lip_sets
 from psfa.export.arkit.names import ARKIT_NAMES, INDEX
 from psfa.export.arkit.reference import correspondence, load_reference_face
 from psfa.export.synthetic import jaw_open, syllable_openings
@@ -159,18 +160,113 @@ def round_trip(face, topology, cfg: ArkitBenchConfig) -> dict:
 
 
 def bilabial_rise(weights: np.ndarray, spans: list[tuple[int, int]], margin: int = 3,
-                  threshold: float = 0.02) -> dict:
+                  threshold: float = 0.02, slack: int = 0) -> dict:
     """Share of /p b m/ segments ``[a, b)`` in which ``mouthClose + (mouthPressLeft + Right) / 2`` rises:
-    its peak inside the segment exceeds its mean over the ``margin`` frames before it by ``threshold``."""
+    its peak inside the segment exceeds its mean over the ``margin`` frames before it by ``threshold``.
+
+    ``slack`` (frames, a diagnostic; 0 is the issue's figure) allows for the forced alignment's timing:
+    the segment is widened to ``[a - slack, b + slack)`` and the frames before end at ``a - slack``.
+    """
     w = np.asarray(weights, np.float64)
     closing = w[:, INDEX["mouthClose"]] + 0.5 * (w[:, INDEX["mouthPressLeft"]] + w[:, INDEX["mouthPressRight"]])
+    return _rise(closing, spans, margin, threshold, slack)
+
+
+def _rise(x: np.ndarray, spans: list[tuple[int, int]], margin: int, threshold: float, slack: int = 0) -> dict:
+    """Share of segments in which ``x (T,)`` peaks more than ``threshold`` above its mean before them."""
     rises = []
     for a, b in spans:
-        before = closing[max(0, a - margin):a]
-        if before.size == 0 or b <= a:
+        a0, b0 = a - slack, min(len(x), b + slack)
+        before = x[max(0, a0 - margin):max(0, a0)]
+        if before.size == 0 or b0 <= a0:
             continue
-        rises.append(bool(closing[a:b].max() - before.mean() > threshold))
+        rises.append(bool(x[a0:b0].max() - before.mean() > threshold))
     return {"segments": len(rises), "rise_rate": round(float(np.mean(rises)), 3) if rises else None}
+
+
+def control_spans(num_frames: int, spans: list[tuple[int, int]], draws: int = 20, seed: int = 0,
+                  margin: int = 3, guard: int = 4) -> list[tuple[int, int]]:
+    """Segments at random places away from the /p b m/ ones, ``draws`` per segment with its length: the
+    chance level of :func:`bilabial_rise` (a segment and its ``margin`` frames before stay ``guard``
+    frames clear of every /p b m/ segment)."""
+    busy = np.zeros(num_frames + 1, bool)
+    for a, b in spans:
+        busy[max(0, a - guard):min(num_frames, b + guard)] = True
+    rng = np.random.default_rng(seed)
+    out: list[tuple[int, int]] = []
+    for a, b in spans:
+        n = b - a
+        ok = [s for s in range(margin, num_frames - n + 1) if not busy[s - margin:s + n].any()]
+        if n > 0 and ok:
+            out += [(int(s), int(s) + n) for s in rng.choice(ok, size=draws)]
+    return out
+
+
+def closure_cues(gap: np.ndarray, chin_y: np.ndarray, upper_lip: np.ndarray, spans: list[tuple[int, int]],
+                 closed_gap: float, margin: int = 3, drop_mm: float = 0.5, open_mm: float = 1.0) -> dict:
+    """What the tracked mesh itself shows in the /p b m/ segments ``[a, b)`` (the cues the weights could rise on).
+
+    Each segment (with up to ``margin`` frames before it) is one of: *closes* (the inner-lip gap falls by more than
+    ``drop_mm`` from its mean over the frames before to its minimum in the segment, as in
+    :func:`clip_figures`), *closed before* (it does not, and the gap before was already within ``open_mm``
+    of ``closed_gap``), *never closes* (the segment's smallest gap stays more than ``open_mm`` above
+    ``closed_gap``) or *other*. Over the closing segments, at each one's frame of smallest gap, minus the
+    identity: the gap (below 0: tighter than the identity's closure), the chin height (below 0: a jaw held
+    open behind sealed lips, the cue for ``jawOpen`` + ``mouthClose``) and the upper lip's vermilion
+    height (below 0: a pressed, thinner lip, the cue for ``mouthPress``); and ``chin_kept``, the share of
+    the chin's drop over the frames before that the closure keeps (ratio of the means).
+
+    Args:
+        gap: ``(T,)`` inner-lip gap, mm.
+        chin_y: ``(T,)`` chin height relative to the identity, mm (mean y displacement of the chin).
+        upper_lip: ``(T,)`` upper-lip vermilion height relative to the identity, mm.
+        closed_gap: the identity's inner-lip gap, mm.
+    Returns:
+        counts per kind, and the means (p25, p75) above over the closing segments (``None`` if none).
+    """
+    kinds = {"closes": 0, "closed_before": 0, "never_closes": 0, "other": 0}
+    at_c: dict[str, list[float]] = {"gap_mm": [], "chin_mm": [], "upper_lip_mm": []}
+    chin_before: list[float] = []
+    for a, b in spans:
+        if a < 1 or b <= a:  # as bilabial_rise: a segment needs a frame before it
+            continue
+        lo_b = max(0, a - margin)
+        before = float(gap[lo_b:a].mean())
+        low = float(gap[a:b].min())
+        if before - low > drop_mm:
+            kinds["closes"] += 1
+            c = a + int(np.argmin(gap[a:b]))
+            at_c["gap_mm"].append(float(gap[c]) - closed_gap)
+            at_c["chin_mm"].append(float(chin_y[c]))
+            at_c["upper_lip_mm"].append(float(upper_lip[c]))
+            chin_before.append(float(chin_y[lo_b:a].mean()))
+        elif before < closed_gap + open_mm:
+            kinds["closed_before"] += 1
+        elif low > closed_gap + open_mm:
+            kinds["never_closes"] += 1
+        else:
+            kinds["other"] += 1
+    out: dict[str, Any] = {"segments": int(sum(kinds.values())), **kinds}
+    for key, vals in at_c.items():
+        x = np.asarray(vals)
+        out[key] = ({"mean": round(float(x.mean()), 3), "p25": round(float(np.percentile(x, 25)), 3),
+                     "p75": round(float(np.percentile(x, 75)), 3)} if x.size else None)
+    drop = float(np.mean(chin_before)) if chin_before else 0.0
+    out["chin_before_mm"] = round(drop, 3) if chin_before else None
+    out["chin_kept"] = round(float(np.mean(at_c["chin_mm"])) / drop, 3) if drop < -0.2 else None
+    return out
+
+
+def closure_signals(rec, topology) -> tuple[np.ndarray, np.ndarray]:
+    """``(T,)`` chin height and ``(T,)`` upper-lip vermilion height of a recording, both relative to its
+    identity in mm: the mean y displacement of the rig's chin vertices, and that of the central upper
+    outer lip contour minus the central upper inner one (a third of the mouth's width either side)."""
+    f = features(topology, np.asarray(rec.identity, np.float64))
+    d = np.asarray(rec.displacements, np.float64)
+    central = lambda idx: idx[np.abs(f.p[idx, 0]) < 0.4 * f.half_width]  # noqa: E731
+    chin = d[:, lip_sets(f)["chin"], 1].mean(axis=1)
+    upper = d[:, central(f.upper_outer), 1].mean(axis=1) - d[:, central(f.upper_inner), 1].mean(axis=1)
+    return chin, upper
 
 
 def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
@@ -206,6 +302,16 @@ def clip_figures(rec, topology, face=None, bilabial: bool = True) -> dict:
         closes = [(a, b) for a, b in spans if a >= 1 and gap[max(0, a - 3):a].mean() - gap[a:b].min() > 0.5]
         out["bilabial"]["lip_gap_closes_rate"] = round(len(closes) / len(spans), 3) if spans else None
         out["bilabial"]["rise_rate_where_lips_close"] = bilabial_rise(w, closes)["rise_rate"]
+        # diagnostics beside the issue's figure: one frame of alignment slack, and the chance level
+        # (the same tests at random places away from the /p b m/ segments)
+        out["bilabial"]["slack_1_frame"] = {"rise_rate": bilabial_rise(w, spans, slack=1)["rise_rate"],
+                                            "lip_gap_closes_rate": _rise(-gap, spans, 3, 0.5, slack=1)["rise_rate"]}
+        ctrl = control_spans(anim.num_frames, spans)
+        out["bilabial"]["random_places"] = {"segments": len(ctrl), "rise_rate": bilabial_rise(w, ctrl)["rise_rate"],
+                                            "lip_gap_closes_rate": _rise(-gap, ctrl, 3, 0.5)["rise_rate"]}
+        chin, upper = closure_signals(rec, topology)
+        out["bilabial"]["tracked_mesh"] = closure_cues(gap, chin, upper, spans,
+                                                      float(topology.lip_gap(rec.identity[None].astype(np.float64))[0]))
     return out
 
 
@@ -318,6 +424,21 @@ def markdown(results: dict) -> str:
                          f"{c['jawopen_lip_gap_correlation']:.3f} | {c['residual_face_mm']:.2f} / "
                          f"{c['residual_lips_mm']:.2f} | {c['motion_face_mm']:.2f} / {c['motion_lips_mm']:.2f} | "
                          f"{rtm if rtm is not None else '-'} | {rise} |")
+    cues = {stem: c["bilabial"]["tracked_mesh"] for stem, c in clips.items()
+            if (c.get("bilabial") or {}).get("tracked_mesh")}
+    if cues:
+        mm = lambda x: "-" if x is None else f"{x['mean']:.2f} [{x['p25']:.2f}, {x['p75']:.2f}]"  # noqa: E731
+        rate = lambda x: "-" if x is None else f"{x:.2f}"  # noqa: E731
+        lines += ["", "| /p b m/ in the tracked mesh | segments | close | closed before | never close | gap at closure "
+                  "- identity mm | chin mm | chin drop kept | upper lip height mm | rise / lips close, 1 frame slack | "
+                  "rise / lips close, random places |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for stem, t in cues.items():
+            b = clips[stem]["bilabial"]
+            sl, rp = b.get("slack_1_frame") or {}, b.get("random_places") or {}
+            lines.append(f"| {stem} | {t['segments']} | {t['closes']} | {t['closed_before']} | {t['never_closes']} | "
+                         f"{mm(t['gap_mm'])} | {mm(t['chin_mm'])} | {rate(t['chin_kept'])} | {mm(t['upper_lip_mm'])} | "
+                         f"{rate(sl.get('rise_rate'))} / {rate(sl.get('lip_gap_closes_rate'))} | "
+                         f"{rate(rp.get('rise_rate'))} / {rate(rp.get('lip_gap_closes_rate'))} |")
     for note in results.get("notes", []):
         lines.append(f"- {note}")
     return "\n".join(lines) + "\n"
