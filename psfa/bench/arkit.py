@@ -11,7 +11,9 @@ writes ``arkit.json`` and ``arkit.md`` with:
 * real tracked clips (the shared test videos): correlation of ``jawOpen`` with the inner-lip gap, the
   mesh -> weights -> mesh residual in mm on the lips and the face, a round trip of the clip's solved
   weights through the reference face, and how often ``mouthClose`` / ``mouthPress`` rise in the
-  /p b m/ segments of a forced alignment of the clip's (ASR) transcript.
+  /p b m/ segments of a forced alignment of the clip's (ASR) transcript; beside it, what the tracked
+  mesh shows in those segments (:func:`closure_cues`), the rise with one frame of alignment slack, and
+  its chance level at random places away from the segments (:func:`control_spans`).
 
 The reference face and the clips are read from the shared test data at run time; nothing of them is
 written besides these figures.
