@@ -32,7 +32,7 @@ from psfa.progress import Progress
 from psfa.settings import get_settings
 from psfa.tracking import track
 from psfa.tracking.recording import Recording
-from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta
+from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta, write_model_state
 from psfa.training.loop import train
 from psfa.training.presets import get_preset
 
@@ -134,7 +134,18 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
                    extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source})
     style_report = _stage(progress, "style", 0.95, 1.0)
     style_report("style", 0.0)
+    anchor = None
+    if init is not None and config.pose_anchor > 0:
+        anchor = pose_anchor(load_checkpoint(init), load_checkpoint(out), subject_corpus, subject_id, rec.audio,
+                             config.pose_anchor)
+        ck_out = load_checkpoint(out)
+        ck_out.model.decomposition.decoder.set_offset(anchor)
+        write_model_state(out, ck_out.model)
     code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
+    if anchor is not None:  # what enroll took back, per vertex (mm)
+        size = np.linalg.norm(anchor, axis=-1)
+        metrics["pose_anchor"] = {"share": config.pose_anchor, "mean_mm": round(float(size.mean()), 4),
+                                  "max_mm": round(float(size.max()), 4)}
     metrics.update({k: v for k, v in result.metrics.items()})
     if not result.budget_met:
         log.warning("enrollment of %s got %d of %d planned fine-tuning steps (time cap %s s): the style is "
@@ -186,17 +197,43 @@ def read_style(path: Path | str) -> list[float]:
     return [float(x) for x in code]
 
 
+def _style_of(ck, corpus: Corpus, subject: str) -> np.ndarray:
+    """The subject's style code in ``ck``: its style encoder on the subject's longest clip (or the
+    learned code of a style-embedding model; empty without style)."""
+    infos = sorted(corpus.clips_of(subject), key=lambda c: -c.frames)
+    if ck.model.decomposition.style_encoder is not None:
+        return extract_style(ck.model, corpus.load(infos[0].id).displacements)
+    if ck.model.decomposition.has_style:
+        return np.asarray(ck.meta.get("styles", {}).get(subject, []), np.float32)
+    return np.zeros(0, np.float32)
+
+
+def pose_anchor(base, enrolled, corpus: Corpus, subject: str, audio: np.ndarray, share: float) -> np.ndarray:
+    """``(N, 3)`` mm: ``share`` of the mean pose the fine-tune moved away from the base model's, as a
+    constant to add to the enrolled model's output.
+
+    Both models animate the enrollment audio ``(S,)`` in the subject's style (each with its own code);
+    the difference of their mean displacements over it is the shift of the mean pose that fine-tuning
+    on one recording session learned. Across sessions that shift carries the session (its lighting,
+    its identity fit, the speaker's mood that day) as much as the person: on other sessions of the
+    protocol persons, the enrolled model's static ratio improved from 0.879 to 0.80 with half of it
+    taken back (docs/benchmarks/quality-enroll-anchor)."""
+    means = []
+    for ck in (base, enrolled):
+        feat = get_featurizer(ck.featurizer)
+        code = _style_of(ck, corpus, subject)
+        windows, _ = audio_to_windows(np.asarray(audio, np.float32), feat)
+        pred = generate(ck.model, windows, code if code.size else None, feat.silence, precision="fp32")
+        means.append(pred.mean(axis=0))
+    return (float(share) * (means[0] - means[1])).astype(np.float32)
+
+
 def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -> tuple[list[float], dict]:
     """Style from the subject's longest clip; audio-driven lip / face error (mm) on its clips."""
     ck = load_checkpoint(checkpoint)
     infos = sorted(corpus.clips_of(subject), key=lambda c: -c.frames)
     model = ck.model
-    if model.decomposition.style_encoder is not None:
-        code = extract_style(model, corpus.load(infos[0].id).displacements)
-    elif model.decomposition.has_style:
-        code = np.asarray(ck.meta.get("styles", {}).get(subject, []), np.float32)
-    else:
-        code = np.zeros(0, np.float32)
+    code = _style_of(ck, corpus, subject)
     feat = get_featurizer(ck.featurizer)
     lips, face = ck.topology.regions["lips"], ck.topology.regions["face"]
     errs_l, errs_f = [], []

@@ -77,6 +77,9 @@ class Decoder(nn.Module):
         layers.append(nn.Linear(c_in, config.basis_size))
         self.mlp = nn.Sequential(*layers)
         self.basis = nn.Linear(config.basis_size, 3 * num_vertices, bias=False)
+        # a constant displacement added to every frame: zeros, except in an enrolled subject's model
+        # where enroll sets its pose anchor (psfa.pipeline); a buffer, never trained
+        self.register_buffer("offset", torch.zeros(num_vertices, 3))
 
     def set_basis(self, components: torch.Tensor) -> None:
         """Initialise the last layer from ``(basis_size, N, 3)`` components (mm per unit coefficient)."""
@@ -86,7 +89,15 @@ class Decoder(nn.Module):
         with torch.no_grad():
             self.basis.weight.copy_(components.reshape(k, -1).T)
 
+    def set_offset(self, offset) -> None:
+        """Set the constant ``(N, 3)`` mm displacement added to every output frame."""
+        value = torch.as_tensor(offset, dtype=torch.float32)
+        if tuple(value.shape) != (self.num_vertices, 3):
+            raise ValueError(f"offset must be ({self.num_vertices}, 3), got {tuple(value.shape)}")
+        with torch.no_grad():
+            self.get_buffer("offset").copy_(value)
+
     def forward(self, codes: torch.Tensor, style: torch.Tensor | None) -> torch.Tensor:
         h = self.sequence(codes, style)
         y = self.basis(self.mlp(h))
-        return y.reshape(h.shape[0], h.shape[1], self.num_vertices, 3)
+        return y.reshape(h.shape[0], h.shape[1], self.num_vertices, 3) + self.get_buffer("offset")

@@ -30,6 +30,8 @@ log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 REQUIRED_FILES = ("config.json", "model.safetensors", "meta.json")
+#: model tensors a checkpoint may lack (written before they existed): loaded as the fresh model has them
+OPTIONAL_TENSORS = ("decomposition.decoder.offset",)
 
 
 class CheckpointError(UserError):
@@ -86,10 +88,7 @@ def save_checkpoint(path: Path | str, model: JointModel, train_config: TrainConf
     """Write a checkpoint folder (files replaced atomically one by one). Returns the folder."""
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    tmp = path / ".model.safetensors.tmp"
-    save_file(state, str(tmp), metadata={"format": str(FORMAT_VERSION)})
-    tmp.replace(path / "model.safetensors")
+    write_model_state(path, model)
     _save_topology(path / "topology.safetensors", topology)
     if identity is not None:
         save_file({"identity": torch.as_tensor(np.asarray(identity, np.float32))}, str(path / "subject.safetensors"))
@@ -109,6 +108,14 @@ def save_checkpoint(path: Path | str, model: JointModel, train_config: TrainConf
         if file.is_file() and not file.name.startswith("."):
             file.chmod(0o644)
     return path
+
+
+def write_model_state(path: Path | str, model: JointModel) -> None:
+    """Replace ``path/model.safetensors`` (atomically) with ``model``'s tensors."""
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tmp = Path(path) / ".model.safetensors.tmp"
+    save_file(state, str(tmp), metadata={"format": str(FORMAT_VERSION)})
+    tmp.replace(Path(path) / "model.safetensors")
 
 
 def _read_json(path: Path) -> dict:
@@ -152,6 +159,9 @@ def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> Che
     except ValueError as exc:
         raise CheckpointError(f"{path / 'config.json'} describes an invalid model: {exc}") from exc
     expected = model.state_dict()
+    for key in OPTIONAL_TENSORS:  # checkpoints written before the tensor existed: its neutral value
+        if key not in state and key in expected:
+            state[key] = expected[key].clone()
     bad = [k for k in expected if k not in state or state[k].shape != expected[k].shape]
     extra = [k for k in state if k not in expected]
     if bad or extra:

@@ -72,6 +72,10 @@ class TrainConfig:
     frozen: tuple[str, ...] = ()
     """Parameter-name prefixes kept at their initial values (e.g. ``("audio_encoder",)`` fine-tunes the
     decomposition network only; names as in ``JointModel.named_parameters()``)."""
+    pose_anchor: float = 0.0
+    """Fine-tuning presets: the share of the fine-tune's shift of the mean pose that enroll takes back
+    towards the base model's (0: none, 1: the base's mean pose with the fine-tune's motion); see
+    ``psfa.pipeline.pose_anchor`` and docs/benchmarks/quality-enroll-anchor."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""
@@ -174,10 +178,11 @@ def _presets() -> dict[str, TrainConfig]:
         # the subject's corpus comes first in enroll and is visited 3x as often as the replayed clips; the
         # step budget is the plan and the time cap only a safety net (docs/method.md, "Enrollment budget");
         # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss);
-        # 100 steps scored as well as 300 on other sessions, at a third of the time (quality-enroll-steps)
+        # 100 steps scored as well as 300 on other sessions, at a third of the time (quality-enroll-steps);
+        # half the fine-tune's mean-pose shift taken back: 0.879 -> 0.80 static ratio (quality-enroll-anchor)
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
                             batch_pairs=8, max_steps=100, max_seconds=900.0, corpus_repeats=(3,),
-                            motion=ENROLL_MOTION),
+                            motion=ENROLL_MOTION, pose_anchor=0.5),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
                             pca_frames=2000, replay_aux=False),
     }

@@ -42,3 +42,30 @@ def test_enroll_tiny_then_animate(recording, tmp_path):
     np.testing.assert_allclose(streamed.displacements, anim.displacements, atol=1e-5)
     with pytest.raises(UserError, match="style code has 3 values"):
         animate(audio, res.checkpoint_dir, [0.0, 1.0, 2.0])
+
+
+def test_enroll_takes_back_a_share_of_the_mean_pose_shift(recording, tmp_path):
+    """A fine-tuning enrollment with ``pose_anchor`` 0.5 moves the model's mean pose over the enrollment
+    audio half-way back to the base model's: afterwards base mean - enrolled mean == the stored offset
+    (which is half the shift the fine-tune made), and the job's metrics say how much was taken back."""
+    import torch
+
+    from psfa.data.corpus import Corpus
+    from psfa.pipeline import _style_of, animate, enroll
+    from psfa.training.checkpoint import load_checkpoint
+
+    base = enroll(recording, tmp_path / "base", preset="tiny", threads=1).checkpoint_dir
+    res = enroll(recording, tmp_path / "work", preset="tiny", base_model=base, threads=1, correct_av_offset=False,
+                 overrides={"init": "base", "pose_anchor": 0.5, "max_steps": 8, "lr": 3e-2})
+    anchor = res.metrics["pose_anchor"]
+    assert anchor["share"] == 0.5 and anchor["mean_mm"] > 0
+    corpus = Corpus(tmp_path / "work" / "corpus")
+    means = []
+    for path in (base, res.checkpoint_dir):
+        ck = load_checkpoint(path)
+        anim = animate(recording.audio, path, _style_of(ck, corpus, "subject"), precision="fp32")
+        means.append(anim.displacements.mean(axis=0))
+    offset = load_checkpoint(res.checkpoint_dir).model.decomposition.decoder.get_buffer("offset").numpy()
+    np.testing.assert_allclose(means[0] - means[1], offset, atol=2e-4)
+    assert float(np.linalg.norm(offset, axis=-1).mean()) == pytest.approx(anchor["mean_mm"], abs=1e-3)
+    assert torch.count_nonzero(load_checkpoint(base).model.decomposition.decoder.get_buffer("offset")) == 0

@@ -104,3 +104,33 @@ def test_mismatched_topology(saved, tmp_path):
     (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(TopologyMismatchError, match="5023"):
         load_checkpoint(path)
+
+
+def test_the_pose_offset_travels_with_the_checkpoint_and_old_ones_load(saved, tmp_path):
+    """The decoder's constant offset (an enrolled subject's pose anchor) shifts every output frame by
+    exactly itself, is saved and loaded with the model, and a checkpoint written before it existed
+    loads with a zero offset (the shipped base is such a checkpoint)."""
+    from psfa.training.checkpoint import write_model_state
+
+    path = tmp_path / "model"
+    shutil.copytree(saved[0], path)
+    ck = load_checkpoint(path)
+    x, s = torch.randn(1, 12, 16, 40), torch.randn(1, 8)
+    with torch.no_grad():
+        before = ck.model(x, s)
+    shift = np.random.default_rng(0).normal(0, 1, (ck.topology.num_vertices, 3)).astype(np.float32)
+    ck.model.decomposition.decoder.set_offset(shift)
+    write_model_state(path, ck.model)
+    again = load_checkpoint(path)
+    with torch.no_grad():
+        after = again.model(x, s)
+    torch.testing.assert_close(after - before, torch.from_numpy(shift).expand_as(after), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="offset must be"):
+        again.model.decomposition.decoder.set_offset(np.zeros((3, 3)))
+    state = load_file(str(path / "model.safetensors"))
+    del state["decomposition.decoder.offset"]  # as written before the offset existed
+    save_file(state, str(path / "model.safetensors"))
+    old = load_checkpoint(path)
+    assert torch.count_nonzero(old.model.decomposition.decoder.get_buffer("offset")) == 0
+    with torch.no_grad():
+        assert torch.equal(old.model(x, s), before)
