@@ -67,6 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: weight of the bilabial closure term while fine-tuning (loss study)")
     q.add_argument("--lip-weight", type=float, default=None, metavar="W",
                    help="with --enroll: weight of the paper's lip term while fine-tuning (loss study)")
+    q.add_argument("--pose-anchor", type=float, default=None, metavar="SHARE",
+                   help="with --enroll: share of the fine-tune's mean-pose shift taken back (0 = none; the "
+                        "fast preset's default 0.5)")
     q.set_defaults(func=run_quality)
 
     s = bsub.add_parser("speed", help="tracking, training, inference RTF, FLOPs vs peak, render, API latency")
@@ -221,7 +224,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
-                                          ("frozen", frozen), ("lr", args.lr))
+                                          ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor))
                       if v is not None)
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))
