@@ -147,7 +147,8 @@ def test_cached_animate_equals_the_pipeline(stack, enrolled, shared_data) -> Non
     audio = load_audio(shared_data / "audio" / "a_en_ljspeech_LJ001-0001.wav")
     ctx = WorkerContext(stack.settings, reg, storage)
     a = inference.animate(ctx, audio, ck, sv.code)
-    b = pipeline.animate(audio, ck, sv.code)
+    with inference.inference_threads(ctx):  # the same torch threads: sums split across threads differ in
+        b = pipeline.animate(audio, ck, sv.code)  # the last bits on some CPUs (1e-6 mm on an AVX2 EPYC)
     assert inference.load(ctx, ck) is inference.load(ctx, ck)  # loaded once
     np.testing.assert_array_equal(a.displacements, b.displacements)
     np.testing.assert_array_equal(a.identity, b.identity)
