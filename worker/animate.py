@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 
+from service.domain.keys import job_output_key, job_outputs_prefix
 from service.registry.ids import new_id
 from service.registry.models import Artifact, StyleVersion
 from service.uploads import content_type_for
@@ -51,16 +52,16 @@ def run_animate(run: JobRun) -> None:
     artifacts: list[Artifact] = []
     outputs = list(inp.get("outputs") or ["npz"])
     with run.stage("export", *EXPORT):
-        prefix = f"tenants/{job.tenant_id}/jobs/{job.id}/outputs"
-        ctx.storage.delete_prefix(prefix)  # leftovers of a crashed attempt are never registered
+        # leftovers of a crashed attempt are never registered
+        ctx.storage.delete_prefix(job_outputs_prefix(job.tenant_id, job.id))
         for i, fmt in enumerate(outputs):
             run.progress(fmt, i / len(outputs))
-            artifacts.extend(_export(run, anim, fmt, work, prefix, i, len(outputs)))
+            artifacts.extend(_export(run, anim, fmt, work, i, len(outputs)))
         if inp.get("source") == "text":
             from psfa.export.wav import write_wav
 
             speech = write_wav(work / "speech.wav", audio, 16000)
-            artifacts.append(_register(run, anim, "speech", speech, prefix, "-speech.wav"))
+            artifacts.append(_register(run, anim, "speech", speech, "-speech.wav"))
     output = {"frames": int(anim.num_frames), "fps": float(anim.fps), "duration_s": round(anim.duration, 3),
               "audio_seconds": round(len(audio) / 16000.0, 3), "style_version_id": style.id,
               "subject_id": style.subject_id,
@@ -73,14 +74,14 @@ def run_animate(run: JobRun) -> None:
 ARKIT_ARTIFACTS = {".json": "arkit", ".csv": "arkit-csv", ".glb": "arkit-glb"}
 
 
-def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: int) -> list[Artifact]:
+def _export(run: JobRun, anim, fmt: str, work, index: int, total: int) -> list[Artifact]:
     from psfa.export import FORMATS, write
 
     if fmt == "arkit":
         from psfa.export.arkit import ArkitConfig
 
         paths = write(anim, "arkit", work / "animation-arkit.json", config=ArkitConfig(audio=False))
-        return [_register(run, anim, ARKIT_ARTIFACTS[p.suffix], p, prefix, f"-arkit{p.suffix}") for p in paths]
+        return [_register(run, anim, ARKIT_ARTIFACTS[p.suffix], p, f"-arkit{p.suffix}") for p in paths]
     if fmt == "mp4":
         from psfa.render import render_mp4
 
@@ -90,16 +91,17 @@ def _export(run: JobRun, anim, fmt: str, work, prefix: str, index: int, total: i
     else:
         path = work / f"animation{FORMATS[fmt]}"
         path = write(anim, fmt, path)[0]
-    return [_register(run, anim, fmt, path, prefix, f"{'-' + fmt if fmt in ('obj', 'ply') else ''}{path.suffix}")]
+    return [_register(run, anim, fmt, path, f"{'-' + fmt if fmt in ('obj', 'ply') else ''}{path.suffix}")]
 
 
-def _register(run: JobRun, anim, fmt: str, path, prefix: str, name_suffix: str) -> Artifact:
-    """Store one output file and describe it as an artifact of the job (format ``fmt``)."""
+def _register(run: JobRun, anim, fmt: str, path, name_suffix: str) -> Artifact:
+    """Store one output file under the job's outputs and describe it as an artifact of the job (format
+    ``fmt``)."""
     ctx, job = run.ctx, run.job
     assert job is not None
     art_id = new_id("art")
     ext = path.suffix
-    key = f"{prefix}/{art_id}{ext}"
+    key = job_output_key(job.tenant_id, job.id, art_id, ext)
     stored = ctx.storage.put_file(key, path)
     return Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=None, job_id=job.id, kind=fmt,
                     filename=f"animation-{job.id}{name_suffix}",

@@ -9,6 +9,7 @@ from typing import Any
 
 from sqlalchemy import func, select
 
+from service.domain.keys import preview_key, recording_prefix, style_checkpoint_prefix
 from service.media import check_video
 from service.problems import problem_body
 from service.registry.ids import new_id
@@ -34,7 +35,7 @@ def run_enroll(run: JobRun) -> None:
     from psfa import pipeline
 
     ctx, job = run.ctx, run.job
-    assert job is not None
+    assert job is not None and job.subject_id is not None  # an enroll job belongs to its subject
     inp = job.input
     with ctx.registry.session() as s:
         video = s.get(Artifact, inp["video_artifact_id"])
@@ -56,7 +57,7 @@ def run_enroll(run: JobRun) -> None:
                 "less fitted than planned; re-enroll on a less busy worker for the full budget", "warning")
     sv_id = style_version_id(job.id)
     with run.stage("register", *REGISTER):
-        ck_key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/styles/{sv_id}/checkpoint"
+        ck_key = style_checkpoint_prefix(job.tenant_id, job.subject_id, sv_id)
         ctx.storage.delete_prefix(ck_key)  # a crashed earlier attempt may have left a partial upload
         ctx.storage.put_dir(ck_key, result.checkpoint_dir)
         version = _register(ctx, job, sv_id, ck_key, result)
@@ -97,8 +98,8 @@ def _tracked_recording(run: JobRun, video: Path, work: Path) -> Path:
     import json
 
     ctx, job = run.ctx, run.job
-    assert job is not None
-    key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/recordings/{job.id}"
+    assert job is not None and job.subject_id is not None  # an enroll job belongs to its subject
+    key = recording_prefix(job.tenant_id, job.subject_id, job.id)
     folder = work / "recording"
     if ctx.storage.exists(f"{key}/{COMPLETE_MARKER}"):
         local = ctx.storage.fetch_dir(key, folder)  # a local store answers its own folder
@@ -139,7 +140,7 @@ def _preview(run: JobRun, sv_id: str, result) -> str:
     from worker.tts import REFERENCE_SENTENCE, synthesize
 
     ctx, job = run.ctx, run.job
-    assert job is not None
+    assert job is not None and job.subject_id is not None  # an enroll job belongs to its subject
     audio = synthesize(REFERENCE_SENTENCE)
     anim = pipeline.animate(audio, result.checkpoint_dir, result.style_code)
     run.progress("preview", 0.3)
@@ -147,7 +148,7 @@ def _preview(run: JobRun, sv_id: str, result) -> str:
     render_mp4(anim, path, mode="shaded", size=384,
                progress=lambda _s, f: run.progress("preview", 0.3 + 0.6 * f))
     art_id = new_id("art")
-    key = f"tenants/{job.tenant_id}/subjects/{job.subject_id}/previews/{art_id}.mp4"
+    key = preview_key(job.tenant_id, job.subject_id, art_id)
     stored = ctx.storage.put_file(key, path)
     with ctx.registry.session() as s:
         s.add(Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=job.subject_id, job_id=job.id,

@@ -19,6 +19,7 @@ from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.domain.keys import job_input_key, job_prefix
 from service.media import check_audio
 from service.problems import Problem
 from service.registry.ids import new_id
@@ -187,7 +188,7 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
             raise Problem(e.code, str(e)) from None
         job_id, artifact_id = new_id("job"), new_id("art")
         ext = extension_for(info.format)
-        skey = f"tenants/{principal.tenant_id}/jobs/{job_id}/input/{artifact_id}{ext}"
+        skey = job_input_key(principal.tenant_id, job_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
     artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
                         filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
@@ -200,11 +201,11 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
     try:
         _store_job(registry, job, artifact, principal, key, op, fp)
     except idempotency.Replayed as e:  # a concurrent request with this key won: keep nothing of ours
-        storage.discard(f"tenants/{principal.tenant_id}/jobs/{job_id}")
+        storage.discard(job_prefix(principal.tenant_id, job_id))
         with registry.session() as s:
             return render_job(s, scoped_get(s, Job, e.replay.resource_id, principal, "job"))
     except BaseException:
-        storage.discard(f"tenants/{principal.tenant_id}/jobs/{job_id}")
+        storage.discard(job_prefix(principal.tenant_id, job_id))
         raise
     return job
 

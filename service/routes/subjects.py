@@ -13,6 +13,7 @@ from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.domain.keys import subject_prefix, subject_upload_key
 from service.media import check_video
 from service.problems import Problem
 from service.registry.ids import new_id
@@ -26,10 +27,6 @@ from service.webhooks import check_webhook_url
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/subjects", tags=["subjects"], responses=PROBLEM_RESPONSES)
-
-
-def subject_prefix(tenant_id: str, subject_id: str) -> str:
-    return f"tenants/{tenant_id}/subjects/{subject_id}"
 
 
 @router.post("", operation_id="createSubject", status_code=status.HTTP_201_CREATED,
@@ -64,7 +61,7 @@ def create_subject(
             raise Problem(e.code, str(e)) from None
         subject_id, job_id, artifact_id = new_id("sub"), new_id("job"), new_id("art")
         ext = extension_for(info.format)
-        skey = f"{subject_prefix(principal.tenant_id, subject_id)}/uploads/{artifact_id}{ext}"
+        skey = subject_upload_key(principal.tenant_id, subject_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
     job = Job(id=job_id, tenant_id=principal.tenant_id, kind="enroll", subject_id=subject_id,
               queue=QUEUE_FOR_KIND["enroll"], max_attempts=settings.job_max_attempts, webhook_url=webhook,

@@ -39,8 +39,9 @@ def test_arkit_output_registers_three_artifacts(ctx, tmp_path) -> None:
     run = SimpleNamespace(ctx=ctx, job=job, progress=lambda *a: None)
     work = tmp_path / "work"
     work.mkdir()
-    arts = _export(run, anim, "arkit", work, "tenants/t/jobs/job_x/outputs", 0, 1)
+    arts = _export(run, anim, "arkit", work, 0, 1)
     assert [a.meta["format"] for a in arts] == ["arkit", "arkit-csv", "arkit-glb"]
+    assert all(a.storage_key.startswith("tenants/t/jobs/job_x/outputs/art_") for a in arts)
     assert [a.content_type for a in arts] == ["application/json", "text/csv", "model/gltf-binary"]
     assert [a.filename for a in arts] == ["animation-job_x-arkit.json", "animation-job_x-arkit.csv",
                                           "animation-job_x-arkit.glb"]
