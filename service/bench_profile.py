@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from service.bench_latency import speech_10s
+from service.domain.routing import task_for_kind
 
 log = logging.getLogger(__name__)
 
@@ -180,10 +181,10 @@ def profile(work: Path, repeats: int = 20) -> dict:
         lambda: jobstate.renew(reg, claimed[0], "bench:1", 30, "animate", 50.0), repeats)
     a["registry: one log line (4 per job)"] = _median(lambda: jobstate.add_log(reg, claimed[0], "stage x"), repeats)
     t0 = time.perf_counter()
-    app.state.celery.send_task("psfa.animate", args=["job_none"], queue="bench-profile")
+    app.state.celery.send_task(task_for_kind("animate"), args=["job_none"], queue="bench-profile")
     a["broker: publish to the filesystem broker (first, connects)"] = round((time.perf_counter() - t0) * 1e3, 3)
     a["broker: publish to the filesystem broker"] = _median(
-        lambda: app.state.celery.send_task("psfa.animate", args=["job_none"], queue="bench-profile"), repeats)
+        lambda: app.state.celery.send_task(task_for_kind("animate"), args=["job_none"], queue="bench-profile"), repeats)
     a["broker: worker's polling interval (filesystem transport; wait 0..interval; was 200)"] = EMBEDDED_POLL_S * 1e3
     a["API: Prefer-wait loop interval (queue path; wait 0..interval)"] = 50.0
     local = work / "download.wav"

@@ -1,4 +1,4 @@
-"""Sending jobs to the workers. Task names and queues are fixed here and in worker/celery_app.py.
+"""Sending jobs to the workers, by the task and queue of their kind (service/domain/routing.py).
 
 A job is committed to the registry before its message is published. When the broker cannot be reached
 (Redis restarting, a network blip) :func:`enqueue` with a ``registry`` does not fail the request: it
@@ -16,15 +16,12 @@ from celery import Celery
 from kombu.exceptions import KombuError
 from sqlalchemy import CursorResult, update
 
+from service.domain.routing import task_for_kind
 from service.registry.db import Registry
 from service.registry.jobs import UNPUBLISHED
 from service.registry.models import Job, JobLog, JobStatus, utcnow
 
 log = logging.getLogger(__name__)
-
-TASK_FOR_KIND = {"enroll": "psfa.enroll", "animate": "psfa.animate"}
-QUEUE_FOR_KIND = {"enroll": "train", "animate": "cpu"}
-
 
 def broker_errors(celery: Celery) -> tuple[type[BaseException], ...]:
     """What publishing raises when the broker is unreachable: kombu's errors, OS-level connection
@@ -42,7 +39,7 @@ def enqueue(celery: Celery, job: Job, registry: Registry | None = None) -> bool:
     Without ``registry`` a broker error propagates. With it, the error is logged, the job is marked
     ``unpublished`` (it stays ``queued``) and False is returned: the worker janitor publishes it later."""
     try:
-        celery.send_task(TASK_FOR_KIND[job.kind], args=[job.id], queue=job.queue)
+        celery.send_task(task_for_kind(job.kind), args=[job.id], queue=job.queue)
     except broker_errors(celery) as e:
         if registry is None:
             raise

@@ -7,7 +7,8 @@ import logging
 import socket
 
 from psfa.settings import get_settings
-from worker.celery_app import QUEUES, create_celery_app
+from service.domain.routing import QUEUES
+from worker.celery_app import create_celery_app
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,7 +1,8 @@
 """The Celery app, built from Settings: explicit queues and routes, JSON only, late acks.
 
 Queues: ``train`` (enroll: tracking + training + style extraction + preview) and ``cpu`` (animate:
-inference, exports and rendering; webhook deliveries). Start a worker with ``python -m worker``.
+inference, exports and rendering; webhook deliveries), routed by service/domain/routing.py. Start a
+worker with ``python -m worker``.
 """
 
 from __future__ import annotations
@@ -10,16 +11,11 @@ from celery import Celery
 from kombu import Queue
 
 from psfa.settings import Settings, get_settings
+from service.domain.routing import DEFAULT_QUEUE, QUEUES, celery_task_routes
 
-QUEUES = ("cpu", "train")
 #: how often a worker looks for messages of the embedded filesystem broker (a listing of one folder):
 #: a queued job waits half of it on average (0.2 s before issue 19)
 EMBEDDED_POLL_S = 0.05
-ROUTES = {
-    "psfa.enroll": {"queue": "train"},
-    "psfa.animate": {"queue": "cpu"},
-    "psfa.deliver_webhook": {"queue": "cpu"},
-}
 
 
 def broker_options(settings: Settings) -> dict:
@@ -45,7 +41,8 @@ def create_celery_app(settings: Settings | None = None, register: bool = True) -
         broker_connection_retry_on_startup=True,
         task_serializer="json", result_serializer="json", accept_content=["json"],
         task_ignore_result=True, result_backend=None,
-        task_queues=[Queue(q, routing_key=q) for q in QUEUES], task_default_queue="cpu", task_routes=ROUTES,
+        task_queues=[Queue(q, routing_key=q) for q in QUEUES], task_default_queue=DEFAULT_QUEUE,
+        task_routes=celery_task_routes(),
         task_acks_late=True, task_reject_on_worker_lost=True, worker_prefetch_multiplier=1,
         task_soft_time_limit=settings.task_soft_time_limit_s, task_time_limit=settings.task_time_limit_s,
         worker_hijack_root_logger=False, worker_send_task_events=False, task_send_sent_event=False,

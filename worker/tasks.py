@@ -14,6 +14,7 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 
 from psfa.errors import UserError
+from service.domain.routing import WEBHOOK_ROUTE, task_for_kind
 from service.problems import problem_body, problem_from_user_error
 from service.registry import jobs as jobstate
 from service.registry.models import Job
@@ -89,26 +90,26 @@ def _after_terminal(app: Celery, ctx, job_id: str) -> None:
 
     delivery_id = schedule_delivery(ctx, job_id)
     if delivery_id:
-        app.send_task("psfa.deliver_webhook", args=[delivery_id], queue="cpu")
+        app.send_task(WEBHOOK_ROUTE.task, args=[delivery_id], queue=WEBHOOK_ROUTE.queue)
 
 
 def register_tasks(app: Celery) -> None:
-    """Define the tasks on ``app`` (names are the API's contract, see service/dispatch.py)."""
+    """Define the tasks on ``app`` (names are the API's contract, see service/domain/routing.py)."""
     settings = app.psfa_settings
 
-    @app.task(name="psfa.enroll", bind=True, acks_late=True, reject_on_worker_lost=True, max_retries=0)
+    @app.task(name=task_for_kind("enroll"), bind=True, acks_late=True, reject_on_worker_lost=True, max_retries=0)
     def enroll(self, job_id: str) -> str:
         from worker.enroll import run_enroll
 
         return run_job(app, self, job_id, run_enroll)
 
-    @app.task(name="psfa.animate", bind=True, acks_late=True, reject_on_worker_lost=True, max_retries=0)
+    @app.task(name=task_for_kind("animate"), bind=True, acks_late=True, reject_on_worker_lost=True, max_retries=0)
     def animate(self, job_id: str) -> str:
         from worker.animate import run_animate
 
         return run_job(app, self, job_id, run_animate)
 
-    @app.task(name="psfa.deliver_webhook", bind=True, acks_late=True, max_retries=settings.webhook_max_attempts)
+    @app.task(name=WEBHOOK_ROUTE.task, bind=True, acks_late=True, max_retries=settings.webhook_max_attempts)
     def deliver_webhook(self, delivery_id: str) -> str:
         from worker.webhook import deliver
 

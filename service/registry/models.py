@@ -13,6 +13,8 @@ from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Intege
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
+from service.domain.routing import DEFAULT_QUEUE
+
 
 def utcnow() -> dt.datetime:
     return dt.datetime.now(dt.UTC)
@@ -157,7 +159,7 @@ class Job(Base):
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     max_attempts: Mapped[int] = mapped_column(Integer, default=3)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
-    queue: Mapped[str] = mapped_column(String(32), default="cpu")
+    queue: Mapped[str] = mapped_column(String(32), default=DEFAULT_QUEUE)
     worker: Mapped[str | None] = mapped_column(String(200), default=None)
     lease_until: Mapped[dt.datetime | None] = mapped_column(default=None)
     webhook_url: Mapped[str | None] = mapped_column(String(2000), default=None)

@@ -8,6 +8,7 @@ from typing import Any
 
 from sqlalchemy import Select, func, select
 
+from service.domain.routing import QUEUES
 from service.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
@@ -63,7 +64,7 @@ def queue_lengths(registry: Registry) -> dict[str, int]:
     with registry.session() as s:
         rows = s.execute(select(Job.queue, func.count()).where(Job.status == JobStatus.queued.value)
                          .group_by(Job.queue))
-        out = {"cpu": 0, "train": 0}
+        out = dict.fromkeys(QUEUES, 0)
         out.update({k: int(v) for k, v in rows})
         return out
 

@@ -18,8 +18,9 @@ from psfa.settings import Settings
 from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
-from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.dispatch import enqueue
 from service.domain.keys import job_input_key, job_prefix
+from service.domain.routing import queue_for_kind
 from service.media import check_audio
 from service.problems import Problem
 from service.registry.ids import new_id
@@ -117,7 +118,7 @@ async def create_animation(request: Request, response: Response, principal: Prin
         if replay:
             return await _replayed(registry, principal, replay, response)
         style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
-        job = Job(id=new_id("job"), tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
+        job = Job(id=new_id("job"), tenant_id=principal.tenant_id, kind="animate", queue=queue_for_kind("animate"),
                   subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
                   webhook_url=webhook,
                   input={"source": "text", "text": req.text, "voice": req.voice, "subject_id": style.subject_id,
@@ -193,7 +194,7 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
     artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
                         filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
                         sha256=stored.sha256, storage_key=skey, meta=info.to_json())
-    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
+    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="animate", queue=queue_for_kind("animate"),
               subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
               webhook_url=webhook,
               input={"source": "audio", "audio_artifact_id": artifact_id, "subject_id": style.subject_id,

@@ -12,8 +12,9 @@ from psfa.errors import InputMediaError
 from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
-from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.dispatch import enqueue
 from service.domain.keys import subject_prefix, subject_upload_key
+from service.domain.routing import queue_for_kind
 from service.media import check_video
 from service.problems import Problem
 from service.registry.ids import new_id
@@ -64,7 +65,7 @@ def create_subject(
         skey = subject_upload_key(principal.tenant_id, subject_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
     job = Job(id=job_id, tenant_id=principal.tenant_id, kind="enroll", subject_id=subject_id,
-              queue=QUEUE_FOR_KIND["enroll"], max_attempts=settings.job_max_attempts, webhook_url=webhook,
+              queue=queue_for_kind("enroll"), max_attempts=settings.job_max_attempts, webhook_url=webhook,
               input={"subject_id": subject_id, "video_artifact_id": artifact_id, "preset": preset,
                      "transcript": transcript, "name": name, "media": info.to_json()})
     try:
