@@ -19,8 +19,8 @@ from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import enqueue
+from service.domain.jobs import animate_job
 from service.domain.keys import job_input_key, job_prefix
-from service.domain.routing import queue_for_kind
 from service.media import check_audio
 from service.problems import Problem
 from service.registry.ids import new_id
@@ -118,11 +118,9 @@ async def create_animation(request: Request, response: Response, principal: Prin
         if replay:
             return await _replayed(registry, principal, replay, response)
         style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
-        job = Job(id=new_id("job"), tenant_id=principal.tenant_id, kind="animate", queue=queue_for_kind("animate"),
-                  subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
-                  webhook_url=webhook,
-                  input={"source": "text", "text": req.text, "voice": req.voice, "subject_id": style.subject_id,
-                         "style_version_id": style.id, "outputs": list(dict.fromkeys(req.outputs))})
+        job = animate_job(new_id("job"), principal.tenant_id, style,
+                          {"source": "text", "text": req.text, "voice": req.voice}, list(dict.fromkeys(req.outputs)),
+                          max_attempts=settings.job_max_attempts, webhook_url=webhook)
         try:
             await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
         except idempotency.Replayed as e:  # a concurrent request with this key won
@@ -194,11 +192,9 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
     artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
                         filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
                         sha256=stored.sha256, storage_key=skey, meta=info.to_json())
-    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="animate", queue=queue_for_kind("animate"),
-              subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
-              webhook_url=webhook,
-              input={"source": "audio", "audio_artifact_id": artifact_id, "subject_id": style.subject_id,
-                     "style_version_id": style.id, "outputs": outputs, "duration_s": round(info.duration_s, 3)})
+    job = animate_job(job_id, principal.tenant_id, style, {"source": "audio", "audio_artifact_id": artifact_id},
+                      outputs, max_attempts=settings.job_max_attempts, webhook_url=webhook,
+                      measured={"duration_s": round(info.duration_s, 3)})
     try:
         _store_job(registry, job, artifact, principal, key, op, fp)
     except idempotency.Replayed as e:  # a concurrent request with this key won: keep nothing of ours
