@@ -71,9 +71,9 @@ def profile(work: Path, repeats: int = 20) -> dict:
     from service import poll
     from service.app import create_app
     from service.auth import create_key, create_tenant, hash_key, lookup_key
+    from service.domain.envelopes import render_job
     from service.registry.ids import new_id
     from service.registry.models import Job, JobLog
-    from service.routes.common import render_job
     from service.schemas.jobs import JobEnvelope
 
     out: dict = {"repeats": repeats, "loadavg": list(os.getloadavg())}

@@ -32,9 +32,9 @@ from starlette.concurrency import run_in_threadpool
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.auth import KeyCache, Principal, hash_key
+from service.domain.envelopes import ENVELOPE_LOG_LINES
 from service.registry.db import Registry
 from service.registry.models import Job, JobLog
-from service.routes.common import ENVELOPE_LOG_LINES
 from service.schemas.jobs import JobEnvelope
 
 log = logging.getLogger(__name__)

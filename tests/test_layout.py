@@ -1,4 +1,4 @@
-"""The ML core stays independent of the service and the workers."""
+"""The ML core stays independent of the service and the workers; the workers of the service's HTTP layer."""
 
 from __future__ import annotations
 
@@ -18,6 +18,24 @@ def test_psfa_imports_nothing_from_service_or_worker() -> None:
             elif isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
             offenders += [f"{path}: {n}" for n in names if n.split(".")[0] in ("service", "worker")]
+    assert not offenders, offenders
+
+
+#: the service's HTTP layer: routers, the app, its dependencies and the dashboard (the worker shares
+#: service/domain/, the registry and the storage with it instead)
+HTTP_MODULES = ("service.routes", "service.app", "service.deps", "service.dashboard", "fastapi", "starlette")
+
+
+def test_worker_imports_no_http_code() -> None:
+    offenders = []
+    for path in (REPO / "worker").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [f"{path}: {n}" for n in names if any(n == m or n.startswith(m + ".") for m in HTTP_MODULES)]
     assert not offenders, offenders
 
 

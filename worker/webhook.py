@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import httpx
 from sqlalchemy import select
 
+from service.domain.envelopes import render_job
 from service.registry.ids import new_id
 from service.registry.models import TERMINAL, Job, WebhookDelivery, utcnow
-from service.routes.common import render_job
 from service.webhooks import (
     ID_HEADER,
     SIGNATURE_HEADER,

@@ -28,10 +28,10 @@ from service.dashboard.session import (
     set_login_cookie,
 )
 from service.dispatch import enqueue
+from service.domain.envelopes import render_job
 from service.problems import Problem
 from service.registry import queries as rq
 from service.registry.models import JobStatus
-from service.routes.common import render_job
 from service.schemas.jobs import JobEnvelope
 
 HERE = Path(__file__).resolve().parent

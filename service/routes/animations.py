@@ -19,13 +19,14 @@ from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import enqueue
+from service.domain.envelopes import render_job
 from service.domain.jobs import animate_job
 from service.domain.keys import job_input_key, job_prefix
 from service.media import check_audio
 from service.problems import Problem
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, StyleVersion, Subject
-from service.routes.common import render_job, scoped_get
+from service.routes.common import scoped_get
 from service.schemas.animations import AnimationTextRequest, OutputFormat
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope

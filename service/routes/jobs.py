@@ -11,12 +11,13 @@ from service import poll
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry
 from service.dispatch import enqueue
+from service.domain.envelopes import render_job
 from service.problems import Problem
 from service.registry.jobs import request_cancel
 from service.registry.models import TERMINAL, Job, JobLog
 from service.registry.queries import job_select
 from service.registry.queries import retry_job as retry_registry_job
-from service.routes.common import render_job, scoped_get
+from service.routes.common import scoped_get
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope, JobList, JobLogs, JobStatusName, LogEntry
 

@@ -13,6 +13,7 @@ from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import enqueue
+from service.domain.envelopes import render_job
 from service.domain.keys import subject_prefix, subject_upload_key
 from service.domain.routing import queue_for_kind
 from service.media import check_video
@@ -20,7 +21,7 @@ from service.problems import Problem
 from service.registry.ids import new_id
 from service.registry.jobs import request_cancel
 from service.registry.models import Artifact, Job, JobStatus, Recording, StyleVersion, Subject
-from service.routes.common import render_job, scoped_get
+from service.routes.common import scoped_get
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.subjects import Preset, SubjectCreated, SubjectList, SubjectOut
 from service.uploads import content_type_for, extension_for, spool
