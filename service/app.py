@@ -347,11 +347,11 @@ def create_app(settings: Settings | None = None, migrate: bool = True) -> FastAP
     for module in (health, subjects, animations, jobs, artifacts, tenants, session, stream):
         app.include_router(module.router)
     try:
-        from service.dashboard import router as dashboard_router
+        from service.dashboard import install as install_dashboard
     except ImportError:
         log.info("no dashboard module; serving the API only")
     else:
-        app.include_router(dashboard_router)
+        install_dashboard(app)
 
     return app
 

@@ -1,5 +1,15 @@
 """Admin dashboard (``/admin``) and the tenant's page (``/app``); see docs/dashboard.md."""
 
-from service.dashboard.router import router
+from fastapi import FastAPI
 
-__all__ = ["router"]
+from service.dashboard.router import router
+from service.dashboard.session import install as install_session
+
+
+def install(app: FastAPI) -> None:
+    """Serve the dashboard's pages on ``app``, with their login redirects."""
+    install_session(app)
+    app.include_router(router)
+
+
+__all__ = ["install", "router"]

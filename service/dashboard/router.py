@@ -11,7 +11,7 @@ import datetime as dt
 import json
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote, urlencode
+from urllib.parse import urlencode
 
 from fastapi import APIRouter, Depends, Form, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
@@ -22,6 +22,8 @@ from service.dashboard import queries as dq
 from service.dashboard.session import (
     LOGIN_CSRF_COOKIE,
     PageSession,
+    admin_page_session,
+    app_page_session,
     csrf_matches,
     login_token,
     page_session,
@@ -90,20 +92,10 @@ def _render(request: Request, name: str, ps: PageSession | None, area: str, stat
     return resp
 
 
-def _login_redirect(request: Request, area: str) -> RedirectResponse:
-    target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
-    return RedirectResponse(f"/{area}/login?next={quote(target)}", status_code=303)
-
-
 def _safe_next(value: str | None, area: str) -> str:
     if value and value.startswith(f"/{area}") and not value.startswith("//") and "\\" not in value:
         return value
     return f"/{area}"
-
-
-def _admin(request: Request) -> PageSession | None:
-    ps = page_session(request)
-    return ps if ps is not None and ps.principal.is_admin else None
 
 
 def _not_found(request: Request, ps: PageSession, area: str, what: str) -> HTMLResponse:
@@ -160,7 +152,8 @@ def _logout(request: Request, area: str, csrf_token: str) -> Response:
 
 @router.get("/admin/login", response_class=HTMLResponse)
 def admin_login_form(request: Request) -> Response:
-    if _admin(request) is not None:
+    ps = page_session(request)
+    if ps is not None and ps.principal.is_admin:
         return RedirectResponse(_safe_next(request.query_params.get("next"), "admin"), status_code=303)
     return _login_page(request, "admin")
 
@@ -196,10 +189,7 @@ def app_logout(request: Request, csrf_token: str = Form("")) -> Response:
 
 # admin pages -----------------------------------------------------------------------------------------
 @router.get("/admin", response_class=HTMLResponse)
-def admin_overview(request: Request) -> Response:
-    ps = _admin(request)
-    if ps is None:
-        return _login_redirect(request, "admin")
+def admin_overview(request: Request, ps: PageSession = Depends(admin_page_session)) -> Response:
     registry = request.app.state.registry
     settings = request.app.state.settings
     within = max(15.0, 3 * settings.worker_heartbeat_s)
@@ -220,10 +210,7 @@ def _embedded_worker(request: Request) -> dict | None:
 
 @router.get("/admin/jobs", response_class=HTMLResponse)
 def admin_jobs(request: Request, status: str = "", kind: str = "", subject: str = "", tenant: str = "",
-               before: str = "") -> Response:
-    ps = _admin(request)
-    if ps is None:
-        return _login_redirect(request, "admin")
+               before: str = "", ps: PageSession = Depends(admin_page_session)) -> Response:
     registry = request.app.state.registry
     filters = {"status": status if status in STATUSES else "", "kind": kind if kind in KINDS else "",
                "subject": subject.strip()[:40], "tenant": tenant.strip()[:40]}
@@ -239,10 +226,7 @@ def admin_jobs(request: Request, status: str = "", kind: str = "", subject: str 
 
 
 @router.get("/admin/jobs/{job_id}", response_class=HTMLResponse)
-def admin_job(request: Request, job_id: str) -> Response:
-    ps = _admin(request)
-    if ps is None:
-        return _login_redirect(request, "admin")
+def admin_job(request: Request, job_id: str, ps: PageSession = Depends(admin_page_session)) -> Response:
     page = dq.job_page(request.app.state.registry, job_id, None)
     if page is None:
         return _not_found(request, ps, "admin", f"job {job_id}")
@@ -250,10 +234,7 @@ def admin_job(request: Request, job_id: str) -> Response:
 
 
 @router.get("/admin/subjects", response_class=HTMLResponse)
-def admin_subjects(request: Request, tenant: str = "") -> Response:
-    ps = _admin(request)
-    if ps is None:
-        return _login_redirect(request, "admin")
+def admin_subjects(request: Request, tenant: str = "", ps: PageSession = Depends(admin_page_session)) -> Response:
     registry = request.app.state.registry
     tenant = tenant.strip()[:40]
     return _render(request, "admin_subjects.html", ps, "admin", rows=dq.subjects(registry, tenant or None),
@@ -261,10 +242,8 @@ def admin_subjects(request: Request, tenant: str = "") -> Response:
 
 
 @router.get("/admin/subjects/{subject_id}", response_class=HTMLResponse)
-def admin_subject(request: Request, subject_id: str) -> Response:
-    ps = _admin(request)
-    if ps is None:
-        return _login_redirect(request, "admin")
+def admin_subject(request: Request, subject_id: str,
+                  ps: PageSession = Depends(admin_page_session)) -> Response:
     page = dq.subject_page(request.app.state.registry, subject_id, None)
     if page is None:
         return _not_found(request, ps, "admin", f"subject {subject_id}")
@@ -273,10 +252,7 @@ def admin_subject(request: Request, subject_id: str) -> Response:
 
 
 @router.get("/admin/upload", response_class=HTMLResponse)
-def admin_upload(request: Request) -> Response:
-    ps = _admin(request)
-    if ps is None:
-        return _login_redirect(request, "admin")
+def admin_upload(request: Request, ps: PageSession = Depends(admin_page_session)) -> Response:
     return _render(request, "admin_upload.html", ps, "admin")
 
 
@@ -303,10 +279,7 @@ def jobs_batch(request: Request, ids: str = "", principal: Principal = Depends(r
 
 # the tenant's page -----------------------------------------------------------------------------------
 @router.get("/app", response_class=HTMLResponse)
-def app_home(request: Request) -> Response:
-    ps = page_session(request)
-    if ps is None:
-        return _login_redirect(request, "app")
+def app_home(request: Request, ps: PageSession = Depends(app_page_session)) -> Response:
     registry = request.app.state.registry
     tid = ps.principal.tenant_id
     return _render(request, "app_home.html", ps, "app", rows=dq.subjects(registry, tid),
@@ -314,10 +287,7 @@ def app_home(request: Request) -> Response:
 
 
 @router.get("/app/subjects/{subject_id}", response_class=HTMLResponse)
-def app_subject(request: Request, subject_id: str) -> Response:
-    ps = page_session(request)
-    if ps is None:
-        return _login_redirect(request, "app")
+def app_subject(request: Request, subject_id: str, ps: PageSession = Depends(app_page_session)) -> Response:
     page = dq.subject_page(request.app.state.registry, subject_id, ps.principal.tenant_id)
     if page is None:
         return _not_found(request, ps, "app", f"subject {subject_id}")
@@ -325,10 +295,7 @@ def app_subject(request: Request, subject_id: str) -> Response:
 
 
 @router.get("/app/jobs/{job_id}", response_class=HTMLResponse)
-def app_job(request: Request, job_id: str) -> Response:
-    ps = page_session(request)
-    if ps is None:
-        return _login_redirect(request, "app")
+def app_job(request: Request, job_id: str, ps: PageSession = Depends(app_page_session)) -> Response:
     page = dq.job_page(request.app.state.registry, job_id, ps.principal.tenant_id)
     if page is None:
         return _not_found(request, ps, "app", f"job {job_id}")

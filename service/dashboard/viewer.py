@@ -12,11 +12,11 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import FileResponse, Response
 
 from service.dashboard import queries as dq
-from service.dashboard.session import page_session
+from service.dashboard.session import PageSession, admin_page_session, app_page_session
 from service.problems import Problem
 
 HERE = Path(__file__).resolve().parent
@@ -57,19 +57,9 @@ def page_script(name: str) -> Response:
     return FileResponse(HERE / "static" / name, media_type=_JS, headers={"Cache-Control": "no-cache"})
 
 
-def _page(request: Request, area: str):
-    from service.dashboard.router import _admin, _login_redirect
-
-    ps = _admin(request) if area == "admin" else page_session(request)
-    return ps, (_login_redirect(request, area) if ps is None else None)
-
-
-def _viewer(request: Request, area: str, job_id: str) -> Response:
+def _viewer(request: Request, ps: PageSession, area: str, job_id: str) -> Response:
     from service.dashboard.router import _not_found, _render
 
-    ps, redirect = _page(request, area)
-    if redirect is not None:
-        return redirect
     page = dq.job_page(request.app.state.registry, job_id, None if area == "admin" else ps.principal.tenant_id)
     glb = next((a for a in page.artifacts if a.kind == "glb"), None) if page is not None else None
     if page is None or glb is None:
@@ -85,12 +75,9 @@ def _viewer(request: Request, area: str, job_id: str) -> Response:
                    audio_url=audio_url)
 
 
-def _live(request: Request, area: str) -> Response:
+def _live(request: Request, ps: PageSession, area: str) -> Response:
     from service.dashboard.router import _render
 
-    ps, redirect = _page(request, area)
-    if redirect is not None:
-        return redirect
     tenant = None if area == "admin" else ps.principal.tenant_id
     subjects = [r["subject"] for r in dq.subjects(request.app.state.registry, tenant)
                 if r["subject"].current_style_version_id]
@@ -98,20 +85,20 @@ def _live(request: Request, area: str) -> Response:
 
 
 @router.get("/admin/jobs/{job_id}/viewer")
-def admin_viewer(request: Request, job_id: str) -> Response:
-    return _viewer(request, "admin", job_id)
+def admin_viewer(request: Request, job_id: str, ps: PageSession = Depends(admin_page_session)) -> Response:
+    return _viewer(request, ps, "admin", job_id)
 
 
 @router.get("/app/jobs/{job_id}/viewer")
-def app_viewer(request: Request, job_id: str) -> Response:
-    return _viewer(request, "app", job_id)
+def app_viewer(request: Request, job_id: str, ps: PageSession = Depends(app_page_session)) -> Response:
+    return _viewer(request, ps, "app", job_id)
 
 
 @router.get("/admin/live")
-def admin_live(request: Request) -> Response:
-    return _live(request, "admin")
+def admin_live(request: Request, ps: PageSession = Depends(admin_page_session)) -> Response:
+    return _live(request, ps, "admin")
 
 
 @router.get("/app/live")
-def app_live(request: Request) -> Response:
-    return _live(request, "app")
+def app_live(request: Request, ps: PageSession = Depends(app_page_session)) -> Response:
+    return _live(request, ps, "app")

@@ -77,6 +77,24 @@ def test_pages_need_a_session_and_the_right_key(site) -> None:
         assert c.get("/admin", follow_redirects=False).status_code == 303
 
 
+#: every page of the two areas (the login forms aside), with made-up ids
+PAGES = ("/admin", "/admin/jobs", "/admin/jobs/job_x", "/admin/jobs/job_x/viewer", "/admin/subjects",
+         "/admin/subjects/sub_x", "/admin/upload", "/admin/live", "/app", "/app/subjects/sub_x", "/app/jobs/job_x",
+         "/app/jobs/job_x/viewer", "/app/live")
+
+
+def test_every_page_redirects_to_its_login_without_a_session(site) -> None:
+    """Each page takes its session from a dependency: none (or a tenant's on an admin page) -> its login."""
+    app, keys = site
+    with TestClient(app) as anonymous, TestClient(app) as tenant:
+        _login(tenant, "app", keys["a"])
+        for client, areas in ((anonymous, ("admin", "app")), (tenant, ("admin",))):
+            for path in (p for p in PAGES if p.split("/")[1] in areas):
+                r = client.get(path, follow_redirects=False)
+                area = path.split("/")[1]
+                assert r.status_code == 303 and r.headers["location"] == f"/{area}/login?next={path}", path
+
+
 def test_a_cut_fine_tuning_is_shown_on_the_subject_page(site) -> None:
     app, keys = site
     with TestClient(app) as c:
