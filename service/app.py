@@ -20,6 +20,7 @@ import psfa
 from psfa.settings import Settings, get_settings
 from service import problems
 from service.auth import KeyCache
+from service.domain.problems import problem_body
 from service.registry.db import Registry
 from service.storage import open_storage
 from service.uploads import sweep_spool
@@ -268,7 +269,7 @@ class BodyLimits:
 async def _answer(scope: Scope, send: Send, code: str, detail: str, close: bool = False) -> None:
     """Send a problem+json answer from a middleware; ``close`` ends the connection after it (the rest of
     the body is never read)."""
-    body = {**problems.problem_body(code, detail), "instance": scope["path"]}
+    body = {**problem_body(code, detail), "instance": scope["path"]}
     response = problems.problem_response(body, {"Connection": "close"} if close else None)
     await response(scope, _no_receive, send)
 

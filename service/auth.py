@@ -27,7 +27,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import HTTPConnection
 
 from psfa.settings import Environment, Settings
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
 from service.registry.models import ApiKey, RevokedSession, Tenant, utcnow

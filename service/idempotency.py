@@ -22,7 +22,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.db import Registry
 from service.registry.models import IdempotencyRecord
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 from psfa.settings import Settings
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.storage.base import CHUNK
 
 log = logging.getLogger(__name__)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from urllib.parse import urlparse, urlunparse
 
 from psfa.settings import Environment, Settings
-from service.problems import Problem
+from service.domain.problems import Problem
 
 SIGNATURE_HEADER = "PSFA-Signature"
 ID_HEADER = "PSFA-Webhook-Id"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,6 +39,15 @@ def test_worker_imports_no_http_code() -> None:
                 names = [node.module]
             offenders += [f"{path}: {n}" for n in names if any(n == m or n.startswith(m + ".") for m in HTTP_MODULES)]
     assert not offenders, offenders
+
+
+def test_the_worker_loads_no_web_framework() -> None:
+    """Not even through the service modules it shares (service/domain, the registry, the storage)."""
+    modules = sorted(f"worker.{p.stem}" for p in (REPO / "worker").glob("*.py") if p.stem != "__init__")
+    code = (f"import sys; import {', '.join(modules)}; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('fastapi', 'starlette')))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_fixed_top_level() -> None:

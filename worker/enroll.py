@@ -10,8 +10,8 @@ from typing import Any
 from sqlalchemy import func, select
 
 from service.domain.keys import preview_key, recording_prefix, style_checkpoint_prefix
+from service.domain.problems import problem_body
 from service.media import check_video
-from service.problems import problem_body
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, Recording, StyleVersion, Subject, SubjectStatus
 from worker.context import WorkerContext

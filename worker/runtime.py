@@ -151,7 +151,7 @@ class JobRun:
         return jobstate.finish(self.ctx.registry, self.job_id, self.worker, JobStatus.failed, error=problem)
 
     def canceled(self) -> bool:
-        from service.problems import problem_body
+        from service.domain.problems import problem_body
 
         return jobstate.finish(self.ctx.registry, self.job_id, self.worker, JobStatus.canceled,
                                error=problem_body("canceled", "canceled by the user"))

@@ -14,8 +14,8 @@ from celery import Celery
 from celery.exceptions import SoftTimeLimitExceeded
 
 from psfa.errors import UserError
+from service.domain.problems import problem_body, problem_from_user_error
 from service.domain.routing import WEBHOOK_ROUTE, task_for_kind
-from service.problems import problem_body, problem_from_user_error
 from service.registry import jobs as jobstate
 from service.registry.models import Job
 from service.storage import StorageUnavailable

@@ -31,7 +31,7 @@ from service.dashboard.session import (
 )
 from service.dispatch import enqueue
 from service.domain.envelopes import render_job
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry import queries as rq
 from service.registry.models import JobStatus
 from service.schemas.jobs import JobEnvelope

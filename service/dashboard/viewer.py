@@ -17,7 +17,7 @@ from fastapi.responses import FileResponse, Response
 
 from service.dashboard import queries as dq
 from service.dashboard.session import PageSession, admin_page_session, app_page_session
-from service.problems import Problem
+from service.domain.problems import Problem
 
 HERE = Path(__file__).resolve().parent
 #: where ``make install`` puts the npm packages (tools/package.json)

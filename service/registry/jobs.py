@@ -15,7 +15,7 @@ from typing import Any, cast
 
 from sqlalchemy import CursorResult, func, or_, select, update
 
-from service.problems import problem_body
+from service.domain.problems import problem_body
 from service.registry.db import Registry
 from service.registry.models import TERMINAL, Job, JobLog, JobStatus, utcnow
 

@@ -8,8 +8,8 @@ from typing import Any
 
 from sqlalchemy import Select, func, select
 
+from service.domain.problems import Problem
 from service.domain.routing import QUEUES
-from service.problems import Problem
 from service.registry.db import Registry
 from service.registry.ids import new_id
 from service.registry.models import (

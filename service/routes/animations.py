@@ -22,8 +22,8 @@ from service.dispatch import enqueue
 from service.domain.envelopes import render_job
 from service.domain.jobs import animate_job
 from service.domain.keys import job_input_key, job_prefix
+from service.domain.problems import Problem
 from service.media import check_audio
-from service.problems import Problem
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, StyleVersion, Subject
 from service.routes.common import scoped_get

@@ -9,7 +9,7 @@ from fastapi.responses import StreamingResponse
 
 from service.auth import Principal, require
 from service.deps import get_registry, get_storage
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.models import Artifact
 from service.routes.common import scoped_get
 from service.schemas.common import PROBLEM_RESPONSES, ArtifactOut

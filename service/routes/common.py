@@ -7,7 +7,7 @@ from typing import TypeVar
 from sqlalchemy.orm import Session
 
 from service.auth import Principal
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.models import Base
 
 T = TypeVar("T", bound=Base)

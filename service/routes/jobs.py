@@ -12,7 +12,7 @@ from service.auth import Principal, require
 from service.deps import get_celery, get_registry
 from service.dispatch import enqueue
 from service.domain.envelopes import render_job
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.jobs import request_cancel
 from service.registry.models import TERMINAL, Job, JobLog
 from service.registry.queries import job_select

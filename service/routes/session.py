@@ -8,7 +8,7 @@ from pydantic import BaseModel, Field
 
 from service.auth import Principal, authenticate, end_session, issue_session, lookup_key
 from service.deps import get_registry, get_settings
-from service.problems import Problem
+from service.domain.problems import Problem
 
 router = APIRouter(prefix="/v1/session", tags=["session"])
 

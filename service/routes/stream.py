@@ -41,13 +41,13 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from psfa.errors import UserError
 from psfa.streaming.frames import DTYPES, HEADER_BYTES, KINDS, encode_frame
 from service.auth import SESSION_COOKIE, Principal, _key_principal, _principal, load_session
-from service.problems import Problem, problem_body
+from service.domain.problems import Problem, problem_body
 
 log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["stream"])
 
-#: stable codes of this endpoint beyond service/problems.py's, with their status
+#: stable codes of this endpoint beyond service/domain/problems.py's, with their status
 _CODES = {"stream-overflow": (413, "Audio sent too far ahead of the frames"),
           "stream-idle": (408, "No message for too long"),
           "not-streamable": (422, "This model's featurizer cannot stream")}

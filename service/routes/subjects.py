@@ -15,9 +15,9 @@ from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import enqueue
 from service.domain.envelopes import render_job
 from service.domain.keys import subject_prefix, subject_upload_key
+from service.domain.problems import Problem
 from service.domain.routing import queue_for_kind
 from service.media import check_video
-from service.problems import Problem
 from service.registry.ids import new_id
 from service.registry.jobs import request_cancel
 from service.registry.models import Artifact, Job, JobStatus, Recording, StyleVersion, Subject

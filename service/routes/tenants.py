@@ -12,7 +12,7 @@ from sqlalchemy import select
 from service import idempotency
 from service.auth import ADMIN_SCOPES, DEFAULT_SCOPES, Principal, generate_key, hash_key, require, require_admin
 from service.deps import get_registry, get_settings
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.ids import new_id
 from service.registry.models import ApiKey, Tenant, utcnow
 from service.schemas.common import PROBLEM_RESPONSES

@@ -19,7 +19,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import pytest
 
 from psfa.settings import Settings
-from service.problems import Problem
+from service.domain.problems import Problem
 from service.registry.db import Registry
 from service.registry.models import Job, Tenant, WebhookDelivery
 from service.storage.local import LocalStorage
