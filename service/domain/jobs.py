@@ -22,3 +22,15 @@ def animate_job(job_id: str, tenant_id: str, style: StyleVersion, speech: Mappin
                webhook_url=webhook_url,
                input={**speech, "subject_id": style.subject_id, "style_version_id": style.id, "outputs": outputs,
                       **(measured or {})})
+
+
+def enroll_job(job_id: str, tenant_id: str, subject_id: str, video_artifact_id: str, *, preset: str,
+               transcript: str | None, name: str, media: Mapping[str, Any], max_attempts: int,
+               webhook_url: str | None) -> Job:
+    """An ``enroll`` job for a new subject's uploaded video (not added to a session yet), on the enroll
+    queue. Its input: ``subject_id``, ``video_artifact_id``, ``preset``, ``transcript``, ``name`` and
+    ``media`` (what was measured of the upload), in this order."""
+    return Job(id=job_id, tenant_id=tenant_id, kind="enroll", subject_id=subject_id, queue=queue_for_kind("enroll"),
+               max_attempts=max_attempts, webhook_url=webhook_url,
+               input={"subject_id": subject_id, "video_artifact_id": video_artifact_id, "preset": preset,
+                      "transcript": transcript, "name": name, "media": dict(media)})

@@ -14,9 +14,9 @@ from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
 from service.dispatch import enqueue
 from service.domain.envelopes import render_job
+from service.domain.jobs import enroll_job
 from service.domain.keys import subject_prefix, subject_upload_key
 from service.domain.problems import Problem
-from service.domain.routing import queue_for_kind
 from service.media import check_video
 from service.registry.ids import new_id
 from service.registry.jobs import request_cancel
@@ -65,10 +65,8 @@ def create_subject(
         ext = extension_for(info.format)
         skey = subject_upload_key(principal.tenant_id, subject_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
-    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="enroll", subject_id=subject_id,
-              queue=queue_for_kind("enroll"), max_attempts=settings.job_max_attempts, webhook_url=webhook,
-              input={"subject_id": subject_id, "video_artifact_id": artifact_id, "preset": preset,
-                     "transcript": transcript, "name": name, "media": info.to_json()})
+    job = enroll_job(job_id, principal.tenant_id, subject_id, artifact_id, preset=preset, transcript=transcript,
+                     name=name, media=info.to_json(), max_attempts=settings.job_max_attempts, webhook_url=webhook)
     try:
         with idempotency.claim(registry, principal.tenant_id, key, op, fp, "subject", subject_id, 201) as s:
             s.add(Subject(id=subject_id, tenant_id=principal.tenant_id, name=name, preset=preset,
