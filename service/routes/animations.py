@@ -18,12 +18,15 @@ from psfa.settings import Settings
 from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
-from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.dispatch import enqueue
+from service.domain.envelopes import render_job
+from service.domain.jobs import animate_job
+from service.domain.keys import job_input_key, job_prefix
+from service.domain.problems import Problem
 from service.media import check_audio
-from service.problems import Problem
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, StyleVersion, Subject
-from service.routes.common import render_job, scoped_get
+from service.routes.common import scoped_get
 from service.schemas.animations import AnimationTextRequest, OutputFormat
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope
@@ -116,11 +119,9 @@ async def create_animation(request: Request, response: Response, principal: Prin
         if replay:
             return await _replayed(registry, principal, replay, response)
         style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
-        job = Job(id=new_id("job"), tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
-                  subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
-                  webhook_url=webhook,
-                  input={"source": "text", "text": req.text, "voice": req.voice, "subject_id": style.subject_id,
-                         "style_version_id": style.id, "outputs": list(dict.fromkeys(req.outputs))})
+        job = animate_job(new_id("job"), principal.tenant_id, style,
+                          {"source": "text", "text": req.text, "voice": req.voice}, list(dict.fromkeys(req.outputs)),
+                          max_attempts=settings.job_max_attempts, webhook_url=webhook)
         try:
             await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
         except idempotency.Replayed as e:  # a concurrent request with this key won
@@ -187,24 +188,22 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
             raise Problem(e.code, str(e)) from None
         job_id, artifact_id = new_id("job"), new_id("art")
         ext = extension_for(info.format)
-        skey = f"tenants/{principal.tenant_id}/jobs/{job_id}/input/{artifact_id}{ext}"
+        skey = job_input_key(principal.tenant_id, job_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
     artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
                         filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
                         sha256=stored.sha256, storage_key=skey, meta=info.to_json())
-    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="animate", queue=QUEUE_FOR_KIND["animate"],
-              subject_id=style.subject_id, style_version_id=style.id, max_attempts=settings.job_max_attempts,
-              webhook_url=webhook,
-              input={"source": "audio", "audio_artifact_id": artifact_id, "subject_id": style.subject_id,
-                     "style_version_id": style.id, "outputs": outputs, "duration_s": round(info.duration_s, 3)})
+    job = animate_job(job_id, principal.tenant_id, style, {"source": "audio", "audio_artifact_id": artifact_id},
+                      outputs, max_attempts=settings.job_max_attempts, webhook_url=webhook,
+                      measured={"duration_s": round(info.duration_s, 3)})
     try:
         _store_job(registry, job, artifact, principal, key, op, fp)
     except idempotency.Replayed as e:  # a concurrent request with this key won: keep nothing of ours
-        storage.discard(f"tenants/{principal.tenant_id}/jobs/{job_id}")
+        storage.discard(job_prefix(principal.tenant_id, job_id))
         with registry.session() as s:
             return render_job(s, scoped_get(s, Job, e.replay.resource_id, principal, "job"))
     except BaseException:
-        storage.discard(f"tenants/{principal.tenant_id}/jobs/{job_id}")
+        storage.discard(job_prefix(principal.tenant_id, job_id))
         raise
     return job
 

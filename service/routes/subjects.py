@@ -12,13 +12,16 @@ from psfa.errors import InputMediaError
 from service import idempotency
 from service.auth import Principal, require
 from service.deps import get_celery, get_registry, get_settings, get_storage
-from service.dispatch import QUEUE_FOR_KIND, enqueue
+from service.dispatch import enqueue
+from service.domain.envelopes import render_job
+from service.domain.jobs import enroll_job
+from service.domain.keys import subject_prefix, subject_upload_key
+from service.domain.problems import Problem
 from service.media import check_video
-from service.problems import Problem
 from service.registry.ids import new_id
 from service.registry.jobs import request_cancel
 from service.registry.models import Artifact, Job, JobStatus, Recording, StyleVersion, Subject
-from service.routes.common import render_job, scoped_get
+from service.routes.common import scoped_get
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.subjects import Preset, SubjectCreated, SubjectList, SubjectOut
 from service.uploads import content_type_for, extension_for, spool
@@ -26,10 +29,6 @@ from service.webhooks import check_webhook_url
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/subjects", tags=["subjects"], responses=PROBLEM_RESPONSES)
-
-
-def subject_prefix(tenant_id: str, subject_id: str) -> str:
-    return f"tenants/{tenant_id}/subjects/{subject_id}"
 
 
 @router.post("", operation_id="createSubject", status_code=status.HTTP_201_CREATED,
@@ -64,12 +63,10 @@ def create_subject(
             raise Problem(e.code, str(e)) from None
         subject_id, job_id, artifact_id = new_id("sub"), new_id("job"), new_id("art")
         ext = extension_for(info.format)
-        skey = f"{subject_prefix(principal.tenant_id, subject_id)}/uploads/{artifact_id}{ext}"
+        skey = subject_upload_key(principal.tenant_id, subject_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
-    job = Job(id=job_id, tenant_id=principal.tenant_id, kind="enroll", subject_id=subject_id,
-              queue=QUEUE_FOR_KIND["enroll"], max_attempts=settings.job_max_attempts, webhook_url=webhook,
-              input={"subject_id": subject_id, "video_artifact_id": artifact_id, "preset": preset,
-                     "transcript": transcript, "name": name, "media": info.to_json()})
+    job = enroll_job(job_id, principal.tenant_id, subject_id, artifact_id, preset=preset, transcript=transcript,
+                     name=name, media=info.to_json(), max_attempts=settings.job_max_attempts, webhook_url=webhook)
     try:
         with idempotency.claim(registry, principal.tenant_id, key, op, fp, "subject", subject_id, 201) as s:
             s.add(Subject(id=subject_id, tenant_id=principal.tenant_id, name=name, preset=preset,
