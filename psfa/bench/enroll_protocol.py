@@ -142,21 +142,23 @@ def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
     return pred
 
 
+#: the enroll job's metrics the protocol keeps per person
+_ENROLL_INFO = ("steps", "steps_planned", "train_seconds", "windows_per_second", "subject_seconds", "budget_met",
+                "av_offset", "pose_anchor")
+
+
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
     done = work / "model" / "style.json"
     if cfg.reuse_enrolled and done.is_file():  # rescoring: the enrolled model of an earlier run
         meta = json.loads((work / "model" / "meta.json").read_text())
-        info = {k: meta.get("metrics", {}).get(k) for k in ("steps", "steps_planned", "train_seconds",
-                                                              "windows_per_second", "subject_seconds", "budget_met",
-                                                              "av_offset")}
+        info = {k: meta.get("metrics", {}).get(k) for k in _ENROLL_INFO}
         info["reused"] = True
         return load_checkpoint(work / "model"), np.asarray(json.loads(done.read_text())["style_code"], np.float32), info
     rec = concat_recordings([load_source(s, cache) for s in person.train])
     t0 = time.perf_counter()
     res = enroll(rec, work, preset=cfg.preset, base_model=base, aux_corpora=tuple(get_settings().aux_corpora),
                  subject_id=person.subject_id, threads=cfg.threads, overrides=dict(cfg.overrides))
-    info = {k: res.metrics.get(k) for k in ("steps", "steps_planned", "train_seconds", "windows_per_second",
-                                            "subject_seconds", "budget_met", "av_offset")}
+    info = {k: res.metrics.get(k) for k in _ENROLL_INFO}
     info["enroll_seconds"] = round(time.perf_counter() - t0, 1)
     return load_checkpoint(res.checkpoint_dir), np.asarray(res.style_code, np.float32), info
 
