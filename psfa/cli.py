@@ -21,21 +21,29 @@ from psfa.errors import UserError
 log = logging.getLogger("psfa")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_names() -> list[str]:
+    """The sub-commands: the modules of ``psfa/commands`` (``_*`` are helpers shared by commands)."""
+    return sorted(m.name for m in pkgutil.iter_modules(psfa.commands.__path__) if not m.name.startswith("_"))
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser with every sub-command, or, when ``argv`` names one (its first word that is not an
+    option), with that one only: ``psfa track`` then does not import what ``psfa train`` needs (torch,
+    ~0.7 s). Help, errors and unknown commands get the full parser."""
     parser = argparse.ArgumentParser(prog="psfa", description="Personalized speech-driven 3D facial animation")
     parser.add_argument("--version", action="version", version=f"psfa {psfa.__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(psfa.commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):  # helpers shared by commands, not commands
-            continue
-        module = importlib.import_module(f"psfa.commands.{info.name}")
-        module.register(sub)
+    names = command_names()
+    first = next((a for a in (argv or []) if not a.startswith("-")), None)
+    for name in [first] if first in names else names:
+        importlib.import_module(f"psfa.commands.{name}").register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")

@@ -135,3 +135,22 @@ def test_asr_helpers() -> None:
     assert bounds[0] == 0 and bounds[-1] == len(audio) and len(bounds) == 4
     for b in bounds[1:-1]:
         assert np.abs(audio[b - 100 : b + 100]).max() < 0.05  # cut inside a pause
+
+
+def test_landmarks_read_from_wire_bytes_equal_the_attribute_path() -> None:
+    """The fast read of a face's landmarks (its serialized bytes) gives exactly the attribute values,
+    and a landmark with more fields than x, y, z (visibility) takes the attribute path, same result."""
+    from mediapipe.framework.formats import landmark_pb2
+
+    from psfa.tracking.landmarks import _to_array, _to_array_slow
+
+    rng = np.random.default_rng(0)
+    face = landmark_pb2.NormalizedLandmarkList()
+    for x, y, z in rng.normal(0.5, 0.2, (478, 3)).astype(np.float32):
+        face.landmark.add(x=float(x), y=float(y), z=float(z))
+    fast = _to_array(face)
+    assert fast.shape == (478, 3) and fast.dtype == np.float32
+    np.testing.assert_array_equal(fast, _to_array_slow(face))
+    face.landmark[7].visibility = 0.9
+    np.testing.assert_array_equal(_to_array(face), _to_array_slow(face))
+    np.testing.assert_array_equal(_to_array(face), fast)
