@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import statistics
 import time
@@ -25,6 +24,7 @@ import torch
 from psfa.audio.features import get_featurizer
 from psfa.audio.transcript import normalise_transcript
 from psfa.audio.windows import audio_windows
+from psfa.bench.machine import describe, peak_matmul_flops
 from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.articulation import rig_for
 from psfa.data.corpus import Corpus
@@ -45,13 +45,9 @@ from psfa.training.step import train_step
 log = logging.getLogger(__name__)
 
 
-def _machine() -> dict:
-    try:
-        load = os.getloadavg()
-    except OSError:
-        load = (float("nan"),) * 3
-    return {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-            "cuda": torch.cuda.is_available(), "load_average_1_5_15": [round(x, 2) for x in load]}
+def _load_after() -> dict:
+    """The load average at the end of a run (as :func:`psfa.bench.speed.run_speed` records it)."""
+    return {"load_average_1m": describe()["load_average_1m"]}
 
 
 def parameter_counts(topology) -> dict:
@@ -92,20 +88,8 @@ def inference_rtf(topology, seconds: float, repeats: int) -> dict:
             stream.append(time.perf_counter() - t)
         out[name] = {"audio_seconds": seconds, "median_s": round(med, 4), "rtf": round(seconds / med, 1),
                      "streaming_chunk20_rtf": round(seconds / statistics.median(stream), 1)}
-    out["sgemm_gflops_now"] = round(sgemm_rate(), 2)
+    out["sgemm_gflops_now"] = round(peak_matmul_flops(1024, repeats=5) / 1e9, 2)
     return out
-
-
-def sgemm_rate(n: int = 1024, repeats: int = 5) -> float:
-    """GFLOP/s of a float32 n x n matmul with the current torch threads (what the machine gives now)."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    return 2 * n ** 3 / statistics.median(times) / 1e9
 
 
 def train_throughput(corpus_dir: Path, steps: int) -> dict:
@@ -269,11 +253,11 @@ def run_swap(out_dir: Path, work: Path, seeds: tuple[int, ...], steps: int, pres
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results: dict[str, Any] = {"machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+    results: dict[str, Any] = {"machine": describe(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
                                f"style_swap_{steps:04d}_steps": style_swap_benchmark(Path(work), False, variants, steps, preset,
                                                                       seeds=seeds)}
     results["seconds"] = round(time.perf_counter() - t0, 1)
-    results["machine_after"] = _machine()
+    results["machine_after"] = _load_after()
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
     write_report(results, out_dir / "report.md")
     return results
@@ -329,7 +313,7 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
     work = Path(work) if work else out_dir / ".method-work"
     work.mkdir(parents=True, exist_ok=True)
     topo = get_topology()
-    results: dict = {"quick": quick, "machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
+    results: dict = {"quick": quick, "machine": describe(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
     if "params" in parts:
         results["parameters"] = parameter_counts(topo)
     if "rtf" in parts:
@@ -344,7 +328,7 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
         results["fast_enroll"] = fast_enroll_time(work, 20.0 if quick else 60.0, default_base_model())
     if "swap" in parts:
         results["style_swap"] = style_swap_benchmark(work, quick)
-    results["machine_after"] = _machine()
+    results["machine_after"] = _load_after()
     (out_dir / "method.json").write_text(json.dumps(results, indent=1))
     write_report(results, out_dir / "method.md")
     return results
@@ -354,14 +338,24 @@ def _fmt(v, nd=3):
     return "-" if v is None else (f"{v:,}" if isinstance(v, int) else f"{v:.{nd}f}" if isinstance(v, float) else str(v))
 
 
+def _cuda(machine: dict) -> bool:
+    """Whether a GPU was there: :func:`psfa.bench.machine.describe`'s ``gpu``, or the ``cuda`` flag
+    of results recorded before this suite used it."""
+    return bool(machine["cuda"]) if "cuda" in machine else machine.get("gpu") is not None
+
+
+def _load(machine: dict):
+    """The load average recorded in ``machine`` (1 minute; 1/5/15 minutes in older results)."""
+    return machine.get("load_average_1_5_15", machine.get("load_average_1m"))
+
+
 def write_report(results: dict, path: Path) -> None:
     """Markdown summary of :func:`run`'s results (numbers only from ``results``)."""
     lines = ["# Method benchmark (psfa/bench/method.py)", ""]
-    m = results.get("machine", {})
-    lines += [f"Measured {results.get('started', '?')} on {m.get('cpus')} CPU cores, torch {m.get('torch')}, "
-              f"{m.get('torch_threads')} torch thread(s), CUDA {'yes' if m.get('cuda') else 'no'}; "
-              f"load average at start {m.get('load_average_1_5_15')} and at the end "
-              f"{results.get('machine_after', {}).get('load_average_1_5_15')} (the machine is shared with "
+    m, after = results.get("machine", {}), results.get("machine_after", {})
+    lines += [f"Measured {results.get('started', '?')} on {m.get('cores', m.get('cpus'))} CPU cores, "
+              f"torch {m.get('torch')}, {m.get('torch_threads')} torch thread(s), CUDA {'yes' if _cuda(m) else 'no'}; "
+              f"load average at start {_load(m)} and at the end {_load(after)} (the machine is shared with "
               "other engineers' jobs: speed figures are medians and depend on that load).", ""]
     if "parameters" in results:
         lines += ["## Parameters", "", "| preset | total | E_A | E_C | E_S | D |", "|---|---|---|---|---|---|"]
