@@ -24,6 +24,7 @@ import torch
 from psfa.audio.features import get_featurizer
 from psfa.audio.transcript import normalise_transcript
 from psfa.audio.windows import audio_windows
+from psfa.bench import metrics as M
 from psfa.bench.machine import describe, peak_matmul_flops
 from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.articulation import rig_for
@@ -164,15 +165,14 @@ def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> d
         for q in train_corpus.subjects:
             gt = restyle(clip, profiles[q].style)
             pred = generate(model, win, styles[q], feat.silence)
-            err = np.linalg.norm(pred - gt, axis=-1)
             if q == clip.subject:
-                rows["self_audio"].append(float(err[:, face].mean()))
+                rows["self_audio"].append(M.avd(pred, gt, face))
                 continue
-            rows["swap_audio"].append(float(err[:, face].mean()))
-            rows["swap_audio_lips"].append(float(err[:, lips].mean()))
+            rows["swap_audio"].append(M.avd(pred, gt, face))
+            rows["swap_audio_lips"].append(M.avd(pred, gt, lips))
             with torch.no_grad():
                 pc = model.decomposition.decode(content, torch.as_tensor(styles[q])[None])[0].numpy()
-            rows["swap_content"].append(float(np.linalg.norm(pc - gt, axis=-1)[:, face].mean()))
+            rows["swap_content"].append(M.avd(pc, gt, face))
     # how far apart the styles are: error of predicting the other style by the clip itself
     ref: dict[str, list[float]] = {"unchanged_clip": [], "unchanged_clip_lips": [], "zero_motion": [], "zero_motion_lips": []}
     for cid in sorted(test_ids):
@@ -180,12 +180,11 @@ def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> d
         for q in train_corpus.subjects:
             if q != clip.subject:
                 gt = restyle(clip, profiles[q].style)
-                d = np.linalg.norm(clip.displacements - gt, axis=-1)
-                z = np.linalg.norm(gt, axis=-1)
-                ref["unchanged_clip"].append(float(d[:, face].mean()))
-                ref["unchanged_clip_lips"].append(float(d[:, lips].mean()))
-                ref["zero_motion"].append(float(z[:, face].mean()))
-                ref["zero_motion_lips"].append(float(z[:, lips].mean()))
+                still = np.zeros_like(gt)
+                ref["unchanged_clip"].append(M.avd(clip.displacements, gt, face))
+                ref["unchanged_clip_lips"].append(M.avd(clip.displacements, gt, lips))
+                ref["zero_motion"].append(M.avd(still, gt, face))
+                ref["zero_motion_lips"].append(M.avd(still, gt, lips))
     out = {k + "_mm": round(float(np.mean(v)), 4) for k, v in rows.items() if v}
     out.update({f"reference_{k}_mm": round(float(np.mean(v)), 4) for k, v in ref.items()})
     out["pairs"] = len(rows["swap_audio"])
@@ -249,7 +248,13 @@ def _mean_over_seeds(runs: list[dict]) -> dict:
 
 def run_swap(out_dir: Path, work: Path, seeds: tuple[int, ...], steps: int, preset: str,
              variants: tuple[str, ...] = ("full", "naive-style-encoder", "no-two-pass")) -> dict:
-    """``psfa bench swap``: the style-swap comparison over several seeds, into results.json + report.md."""
+    """``psfa bench swap``: the style-swap comparison over several seeds, into results.json + report.md.
+
+    Not a seeds loop of :func:`psfa.bench.synthetic.run_synthetic`: that protocol's style-mixing error
+    pools frames over its own random held-out split, styles and training budget, while this one holds
+    out sentences other subjects say in training, takes each style from the longest training clip and
+    averages per clip pair, so the two report different quantities (see docs/benchmarks/swap).
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
