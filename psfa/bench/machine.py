@@ -35,6 +35,11 @@ def describe() -> dict:
     return info
 
 
+def load_after() -> dict:
+    """The ``machine_after`` record of a run: the 1-minute load average at its end."""
+    return {"load_average_1m": describe()["load_average_1m"]}
+
+
 def peak_matmul_flops(size: int = 1024, repeats: int = 7, dtype: str = "float32") -> float:
     """Median achieved FLOP/s of a square float32 matmul on the CPU (the practical compute bound)."""
     import torch

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from psfa.bench import plots
 from psfa.bench.config import SpeedConfig
-from psfa.bench.machine import describe, peak_matmul_flops
+from psfa.bench.machine import describe, load_after, peak_matmul_flops
 from psfa.bench.network import measure_network, precision_error
 from psfa.bench.report import write_markdown, write_results
 from psfa.bench.speed_report import headline_rows, speed_markdown
@@ -129,7 +129,7 @@ def run_speed(out_dir: Path, cfg: SpeedConfig, progress: Progress | None = None,
         scratch = Path(work_dir or default_work_dir()) / topic
         results["topics"][topic] = run_topic(topic, scratch, cfg.size != "default")
         results["topics"][topic]["files"] = _keep_small_files(scratch, out_dir / topic)
-    results["machine_after"] = {"load_average_1m": describe()["load_average_1m"]}
+    results["machine_after"] = load_after()
     rows = headline_rows(results)
     files = {}
     rtf = [(label, val) for label, val, unit in rows if unit == "x real time" and isinstance(val, (int, float))

@@ -288,7 +288,7 @@ def run_quality(args: argparse.Namespace) -> int:
 
 def run_swap(args: argparse.Namespace) -> int:
     from psfa.bench.config import check_variants
-    from psfa.bench.method import run_swap as run
+    from psfa.bench.swap import run_swap as run
 
     try:
         seeds = tuple(int(x) for x in args.seeds.split(",") if x.strip())
