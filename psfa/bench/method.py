@@ -1,57 +1,41 @@
 """Method benchmark: parameter counts, training throughput, network real-time factor, the wall time of
-a ``fast`` enrollment, and the style-swap error against exact ground truth on held-out synthetic
-sentences for the full model vs ``naive-style-encoder`` and ``no-two-pass``.
+a ``fast`` enrollment, and (part ``swap``) the style-swap error of :mod:`psfa.bench.swap`.
 
-``run(out_dir, quick)`` writes ``method.json`` and ``method.md`` into ``out_dir`` and returns the dict.
+``run(out_dir, quick)`` writes ``method.json`` (strict JSON, :func:`psfa.bench.report.write_results`) and
+``method.md`` (:mod:`psfa.bench.method_report`) into ``out_dir`` and returns the dict.
 Every figure is measured when it runs (medians of repeated timings); the machine and its load are
 recorded with them.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import shutil
 import statistics
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from psfa.audio.features import get_featurizer
-from psfa.audio.transcript import normalise_transcript
-from psfa.audio.windows import audio_windows
+from psfa.bench.machine import describe, load_after, peak_matmul_flops
+from psfa.bench.method_report import method_markdown
+from psfa.bench.report import write_markdown, write_results
+from psfa.bench.swap import style_swap_benchmark
 from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.articulation import rig_for
-from psfa.data.corpus import Corpus
-from psfa.data.features import corpus_features
 from psfa.data.sentences import SENTENCES
-from psfa.data.synth import corpus_subjects, make_corpus, random_subject, render_sentence, restyle
+from psfa.data.synth import make_corpus, random_subject, render_sentence
 from psfa.inference.generate import generate
-from psfa.inference.style import extract_style
 from psfa.models import build_model
 from psfa.pipeline import default_base_model, enroll
 from psfa.topology import get_topology
 from psfa.tracking.recording import Recording
-from psfa.training.checkpoint import load_checkpoint
-from psfa.training.loop import train
-from psfa.training.presets import apply_ablation, get_preset
+from psfa.training.presets import get_preset
 from psfa.training.step import train_step
 
 log = logging.getLogger(__name__)
-
-
-def _machine() -> dict:
-    try:
-        load = os.getloadavg()
-    except OSError:
-        load = (float("nan"),) * 3
-    return {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-            "cuda": torch.cuda.is_available(), "load_average_1_5_15": [round(x, 2) for x in load]}
 
 
 def parameter_counts(topology) -> dict:
@@ -92,20 +76,8 @@ def inference_rtf(topology, seconds: float, repeats: int) -> dict:
             stream.append(time.perf_counter() - t)
         out[name] = {"audio_seconds": seconds, "median_s": round(med, 4), "rtf": round(seconds / med, 1),
                      "streaming_chunk20_rtf": round(seconds / statistics.median(stream), 1)}
-    out["sgemm_gflops_now"] = round(sgemm_rate(), 2)
+    out["sgemm_gflops_now"] = round(peak_matmul_flops(1024, repeats=5) / 1e9, 2)
     return out
-
-
-def sgemm_rate(n: int = 1024, repeats: int = 5) -> float:
-    """GFLOP/s of a float32 n x n matmul with the current torch threads (what the machine gives now)."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    return 2 * n ** 3 / statistics.median(times) / 1e9
 
 
 def train_throughput(corpus_dir: Path, steps: int) -> dict:
@@ -127,156 +99,6 @@ def train_throughput(corpus_dir: Path, steps: int) -> dict:
         out[name] = {"windows_per_second_median": round(statistics.median(per), 2), "steps": len(per),
                      "windows_per_step": int(times[0][1]), "window_frames": cfg.window + cfg.history}
     return out
-
-
-def _split_corpus(src, train_dir: Path, test_ids: set[str]):
-    train = Corpus.create(train_dir, src.topology)
-    for info in src.infos:
-        if info.id not in test_ids:
-            train.add(src.load(info.id))
-    if (src.root / "meta.json").is_file():
-        shutil.copy(src.root / "meta.json", train_dir / "meta.json")
-    return train
-
-
-def held_out_split(corpus, per_subject: int) -> set[str]:
-    """Hold out, per subject, ``per_subject`` sentences that at least one other subject also says in training."""
-    texts: dict[str, set[str]] = {}
-    for info in corpus.infos:
-        texts.setdefault(normalise_transcript(info.transcript), set()).add(info.subject)
-    test: set[str] = set()
-    for subject in corpus.subjects:
-        clips = sorted(corpus.clips_of(subject), key=lambda c: c.id)
-        chosen = [c for c in clips if len(texts[normalise_transcript(c.transcript)]) == 1][:per_subject]
-        for c in clips[::-1]:
-            if len(chosen) >= per_subject:
-                break
-            if c not in chosen:
-                chosen.append(c)
-        test |= {c.id for c in chosen}
-    return test
-
-
-def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> dict:
-    """Mean vertex error (mm) of style swaps on held-out clips against the generator's exact restyling."""
-    ck = load_checkpoint(checkpoint)
-    model = ck.model
-    feat = get_featurizer(ck.featurizer)
-    profiles = corpus_subjects(corpus)
-    lips, face = ck.topology.regions["lips"], ck.topology.regions["face"]
-    styles = {}
-    for s in train_corpus.subjects:
-        longest = max(train_corpus.clips_of(s), key=lambda c: c.frames)
-        styles[s] = extract_style(model, train_corpus.load(longest.id).displacements)
-    rows: dict[str, list[float]] = {"swap_audio": [], "swap_audio_lips": [], "swap_content": [], "self_audio": []}
-    h = model.history
-    for cid in sorted(test_ids):
-        clip = corpus.load(cid)
-        win = audio_windows(corpus_features(corpus, cid, feat), clip.num_frames, feat.silence)
-        motion = torch.as_tensor(clip.displacements)
-        with torch.no_grad():
-            content = model.decomposition.content(motion[None])
-            content = torch.cat([content[:, :1].expand(1, h, -1), content], dim=1)
-        for q in train_corpus.subjects:
-            gt = restyle(clip, profiles[q].style)
-            pred = generate(model, win, styles[q], feat.silence)
-            err = np.linalg.norm(pred - gt, axis=-1)
-            if q == clip.subject:
-                rows["self_audio"].append(float(err[:, face].mean()))
-                continue
-            rows["swap_audio"].append(float(err[:, face].mean()))
-            rows["swap_audio_lips"].append(float(err[:, lips].mean()))
-            with torch.no_grad():
-                pc = model.decomposition.decode(content, torch.as_tensor(styles[q])[None])[0].numpy()
-            rows["swap_content"].append(float(np.linalg.norm(pc - gt, axis=-1)[:, face].mean()))
-    # how far apart the styles are: error of predicting the other style by the clip itself
-    ref: dict[str, list[float]] = {"unchanged_clip": [], "unchanged_clip_lips": [], "zero_motion": [], "zero_motion_lips": []}
-    for cid in sorted(test_ids):
-        clip = corpus.load(cid)
-        for q in train_corpus.subjects:
-            if q != clip.subject:
-                gt = restyle(clip, profiles[q].style)
-                d = np.linalg.norm(clip.displacements - gt, axis=-1)
-                z = np.linalg.norm(gt, axis=-1)
-                ref["unchanged_clip"].append(float(d[:, face].mean()))
-                ref["unchanged_clip_lips"].append(float(d[:, lips].mean()))
-                ref["zero_motion"].append(float(z[:, face].mean()))
-                ref["zero_motion_lips"].append(float(z[:, lips].mean()))
-    out = {k + "_mm": round(float(np.mean(v)), 4) for k, v in rows.items() if v}
-    out.update({f"reference_{k}_mm": round(float(np.mean(v)), 4) for k, v in ref.items()})
-    out["pairs"] = len(rows["swap_audio"])
-    return out
-
-
-def style_swap_benchmark(work: Path, quick: bool, variants=("full", "naive-style-encoder", "no-two-pass"),
-                         steps: int | None = None, preset: str = "base", corpus_size: tuple[int, int] | None = None,
-                         seeds: tuple[int, ...] = (0,)) -> dict:
-    """Style-swap error against exact ground truth for each variant, trained once per seed.
-
-    With several seeds every variant's figures are the mean over seeds; ``<figure>_per_seed`` lists
-    the swap errors per seed and ``seeds_full_better`` counts the seeds where ``full`` beat the variant.
-    """
-    subjects, sentences = corpus_size or ((4, 8) if quick else (5, 10))
-    root = work / f"swap-corpus-{subjects}x{sentences}"
-    if not (root / "index.json").is_file():
-        shutil.rmtree(root, ignore_errors=True)
-        make_corpus(root, subjects=subjects, sentences=sentences, seed=1)
-    corpus = Corpus(root)
-    test_ids = held_out_split(corpus, 2)
-    train_dir = work / "swap-train"
-    shutil.rmtree(train_dir, ignore_errors=True)
-    train_corpus = _split_corpus(corpus, train_dir, test_ids)
-    steps = steps or (120 if quick else 400)
-    base = replace(get_preset(preset), epochs=10_000, max_steps=steps, batch_pairs=4, name="bench", init="scratch")
-    seeds = tuple(seeds) or (0,)
-    out = {"protocol": {"subjects": subjects, "sentences_per_subject": sentences, "held_out_clips": len(test_ids),
-                        "train_clips": len(train_corpus), "steps": steps, "batch_windows": 2 * base.batch_pairs,
-                        "network": f"preset {preset!r} architecture, trained from scratch",
-                        "seed": ", ".join(map(str, seeds)), "seeds": list(seeds), "lr": base.lr}}
-    runs: dict[str, list[dict]] = {v: [] for v in variants}
-    for seed in seeds:
-        for v in variants:
-            cfg = replace(base if v == "full" else apply_ablation(base, v), seed=seed)
-            t = time.perf_counter()
-            res = train(cfg, [train_corpus], work / f"swap-{v}-{seed}", device="cpu")
-            runs[v].append({"train_seconds": round(time.perf_counter() - t, 1),
-                            "final_loss": res.metrics.get("loss_total"),
-                            **swap_errors(work / f"swap-{v}-{seed}", corpus, train_corpus, test_ids)})
-            log.info("swap %s seed %s: %s", v, seed, runs[v][-1])
-    for v, rs in runs.items():
-        out[v] = _mean_over_seeds(rs)
-        if v != "full" and "full" in runs:
-            out[v]["seeds_full_better"] = sum(f["swap_audio_mm"] < r["swap_audio_mm"] for f, r in zip(runs["full"], rs))
-    return out
-
-
-def _mean_over_seeds(runs: list[dict]) -> dict:
-    out: dict = {}
-    for key in runs[0]:
-        vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
-        if len(vals) == len(runs):
-            out[key] = round(float(np.mean(vals)), 1 if key == "train_seconds" else 4)
-    if len(runs) > 1:
-        for key in ("swap_audio_mm", "swap_audio_lips_mm"):
-            out[f"{key}_per_seed"] = [r[key] for r in runs]
-            out[f"{key}_sd"] = round(float(np.std([r[key] for r in runs], ddof=1)), 4)
-    return out
-
-
-def run_swap(out_dir: Path, work: Path, seeds: tuple[int, ...], steps: int, preset: str,
-             variants: tuple[str, ...] = ("full", "naive-style-encoder", "no-two-pass")) -> dict:
-    """``psfa bench swap``: the style-swap comparison over several seeds, into results.json + report.md."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    results: dict[str, Any] = {"machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
-                               f"style_swap_{steps:04d}_steps": style_swap_benchmark(Path(work), False, variants, steps, preset,
-                                                                      seeds=seeds)}
-    results["seconds"] = round(time.perf_counter() - t0, 1)
-    results["machine_after"] = _machine()
-    (out_dir / "results.json").write_text(json.dumps(results, indent=1))
-    write_report(results, out_dir / "report.md")
-    return results
 
 
 def synthetic_recording(seconds: float, seed: int = 7):
@@ -329,7 +151,7 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
     work = Path(work) if work else out_dir / ".method-work"
     work.mkdir(parents=True, exist_ok=True)
     topo = get_topology()
-    results: dict = {"quick": quick, "machine": _machine(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
+    results: dict = {"quick": quick, "machine": describe(), "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())}
     if "params" in parts:
         results["parameters"] = parameter_counts(topo)
     if "rtf" in parts:
@@ -344,78 +166,7 @@ def run(out_dir: Path, quick: bool, parts: tuple[str, ...] = ("params", "rtf", "
         results["fast_enroll"] = fast_enroll_time(work, 20.0 if quick else 60.0, default_base_model())
     if "swap" in parts:
         results["style_swap"] = style_swap_benchmark(work, quick)
-    results["machine_after"] = _machine()
-    (out_dir / "method.json").write_text(json.dumps(results, indent=1))
-    write_report(results, out_dir / "method.md")
+    results["machine_after"] = load_after()
+    write_results(out_dir / "method.json", results)
+    write_markdown(out_dir / "method.md", method_markdown(results))
     return results
-
-
-def _fmt(v, nd=3):
-    return "-" if v is None else (f"{v:,}" if isinstance(v, int) else f"{v:.{nd}f}" if isinstance(v, float) else str(v))
-
-
-def write_report(results: dict, path: Path) -> None:
-    """Markdown summary of :func:`run`'s results (numbers only from ``results``)."""
-    lines = ["# Method benchmark (psfa/bench/method.py)", ""]
-    m = results.get("machine", {})
-    lines += [f"Measured {results.get('started', '?')} on {m.get('cpus')} CPU cores, torch {m.get('torch')}, "
-              f"{m.get('torch_threads')} torch thread(s), CUDA {'yes' if m.get('cuda') else 'no'}; "
-              f"load average at start {m.get('load_average_1_5_15')} and at the end "
-              f"{results.get('machine_after', {}).get('load_average_1_5_15')} (the machine is shared with "
-              "other engineers' jobs: speed figures are medians and depend on that load).", ""]
-    if "parameters" in results:
-        lines += ["## Parameters", "", "| preset | total | E_A | E_C | E_S | D |", "|---|---|---|---|---|---|"]
-        for k, p in results["parameters"].items():
-            lines.append(f"| {k} | {_fmt(p['total'])} | {_fmt(p['audio_encoder'])} | {_fmt(p['content_encoder'])} | "
-                         f"{_fmt(p['style_encoder'])} | {_fmt(p['decoder'])} |")
-        lines.append("")
-    if "inference" in results:
-        lines += ["## Network inference on CPU (audio windows -> displacements, 25 fps)", "",
-                  "| preset | audio s | median s | real-time factor | streaming (chunks of 20) |", "|---|---|---|---|---|"]
-        for k, r in results["inference"].items():
-            if isinstance(r, dict):
-                lines.append(f"| {k} | {r['audio_seconds']} | {r['median_s']} | {r['rtf']}x | {r['streaming_chunk20_rtf']}x |")
-        lines.append("")
-        inf = results["inference"]
-        if "sgemm_gflops_now" in inf:
-            lines += [f"For scale: a 1024^3 float32 matmul ran at {inf['sgemm_gflops_now']} GFLOP/s with the same "
-                      "thread count at the same time.", ""]
-    if "training" in results:
-        lines += ["## Training throughput (joint two-pass step, real sampler batches)", "",
-                  "| preset | windows/s (median) | windows/step | frames/window | steps timed |", "|---|---|---|---|---|"]
-        for k, r in results["training"].items():
-            lines.append(f"| {k} | {r['windows_per_second_median']} | {r['windows_per_step']} | {r['window_frames']} | {r['steps']} |")
-        lines.append("")
-    if "fast_enroll" in results:
-        r = results["fast_enroll"]
-        lines += ["## `fast` enrollment of a new synthetic subject", "",
-                  f"Subject audio {r['subject_seconds']} s; wall time {r['wall_seconds']} s (target under 300 s) "
-                  f"for {r['steps']} fine-tuning steps at {r['windows_per_second']} windows/s; stage start times "
-                  f"(s): {r['stage_start_s']}; audio-driven AVD-L on its own clips {_fmt(r['avd_l_mm_train_clips'])} mm.", ""]
-    for key in sorted(k for k in results if k.startswith("style_swap")):
-        s = results[key]
-        p = s["protocol"]
-        lines += [f"## Style swap against exact ground truth (synthetic corpus, held-out sentences; `{key}`)", "",
-                  f"{p['subjects']} subjects x {p['sentences_per_subject']} sentences; {p['held_out_clips']} held-out clips "
-                  f"(2 per subject, never seen in training), {p['train_clips']} training clips; every variant trained "
-                  f"from scratch for {p['steps']} steps of {p['batch_windows']} windows ({p['network']}, seed(s) {p['seed']}; "
-                  "with several seeds each figure is the mean over seeds ± the standard deviation between seeds). "
-                  "For each held-out clip of subject p and each other subject q: the audio driven through the model "
-                  "with q's style code (from q's longest training clip) against the generator's exact rendering of "
-                  "that clip's timeline in q's style (`psfa.data.synth.restyle`). Mean per-vertex distance, mm.", "",
-                  "| variant | swap, face (mm) | swap, lips (mm) | content-path swap, face | own style, face | final loss | train s | seeds where full is lower |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for k, r in s.items():
-            if k == "protocol":
-                continue
-            sd = f" ± {_fmt(r['swap_audio_mm_sd'], 4)}" if "swap_audio_mm_sd" in r else ""
-            sd_l = f" ± {_fmt(r['swap_audio_lips_mm_sd'], 4)}" if "swap_audio_lips_mm_sd" in r else ""
-            won = f"{r['seeds_full_better']} of {len(p.get('seeds', [0]))}" if "seeds_full_better" in r else "-"
-            lines.append(f"| {k} | {_fmt(r.get('swap_audio_mm'), 4)}{sd} | {_fmt(r.get('swap_audio_lips_mm'), 4)}{sd_l} | "
-                         f"{_fmt(r.get('swap_content_mm'), 4)} | {_fmt(r.get('self_audio_mm'), 4)} | "
-                         f"{_fmt(r.get('final_loss'), 2)} | {r.get('train_seconds')} | {won} |")
-        first: dict = next((r for k, r in s.items() if k != "protocol"), {})
-        lines += ["", f"References: the clip left in its own style scores {_fmt(first.get('reference_unchanged_clip_mm'), 4)} mm "
-                  f"(lips {_fmt(first.get('reference_unchanged_clip_lips_mm'), 4)}); predicting no motion at all scores "
-                  f"{_fmt(first.get('reference_zero_motion_mm'), 4)} mm (lips {_fmt(first.get('reference_zero_motion_lips_mm'), 4)}).", ""]
-    path.write_text("\n".join(lines) + "\n")
