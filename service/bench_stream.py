@@ -1,6 +1,6 @@
 """Streaming benchmark (issue 18): ``python -m service.bench_stream OUT [--streams 1,2,4,8] [--seconds 10]``.
 
-Runs the real service as ``make up`` does (:class:`service.bench_latency.Service`: ``python -m
+Runs the real service as ``make up`` does (:class:`service.bench_service.Service`: ``python -m
 service`` on a fresh data dir, one ready subject on the shipped base checkpoint) and streams real speech
 (the JFK clip of ../shared/data, else a voiced synthetic signal) through ``WS /v1/stream`` with
 :func:`psfa.streaming.client.stream_audio` (this process; asyncio, light):
@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from service.bench_latency import SHARED, Service
+from service.bench_service import SHARED, Service
 
 log = logging.getLogger(__name__)
 REPO = Path(__file__).resolve().parents[1]
