@@ -136,11 +136,10 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     style_report("style", 0.0)
     anchor = None
     if init is not None and config.pose_anchor > 0:
-        anchor = pose_anchor(load_checkpoint(init), load_checkpoint(out), subject_corpus, subject_id, rec.audio,
-                             config.pose_anchor)
-        ck_out = load_checkpoint(out)
-        ck_out.model.decomposition.decoder.set_offset(anchor)
-        write_model_state(out, ck_out.model)
+        enrolled = load_checkpoint(out)
+        anchor = pose_anchor(load_checkpoint(init), enrolled, subject_corpus, subject_id, rec.audio, config.pose_anchor)
+        enrolled.model.decomposition.decoder.set_offset(anchor)
+        write_model_state(out, enrolled.model)
     code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
     if anchor is not None:  # what enroll took back, per vertex (mm)
         size = np.linalg.norm(anchor, axis=-1)

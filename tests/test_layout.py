@@ -10,16 +10,18 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_psfa_imports_nothing_from_service_or_worker() -> None:
-    offenders = []
-    for path in (REPO / "psfa").rglob("*.py"):
+def _imports(package: str):
+    """``(path, module name)`` of every import statement in the package's files (inside functions too)."""
+    for path in (REPO / package).rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            names = []
             if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
+                yield from ((path, a.name) for a in node.names)
             elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            offenders += [f"{path}: {n}" for n in names if n.split(".")[0] in ("service", "worker")]
+                yield path, node.module
+
+
+def test_psfa_imports_nothing_from_service_or_worker() -> None:
+    offenders = [f"{path}: {n}" for path, n in _imports("psfa") if n.split(".")[0] in ("service", "worker")]
     assert not offenders, offenders
 
 
@@ -29,15 +31,8 @@ HTTP_MODULES = ("service.routes", "service.app", "service.deps", "service.dashbo
 
 
 def test_worker_imports_no_http_code() -> None:
-    offenders = []
-    for path in (REPO / "worker").rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            offenders += [f"{path}: {n}" for n in names if any(n == m or n.startswith(m + ".") for m in HTTP_MODULES)]
+    offenders = [f"{path}: {n}" for path, n in _imports("worker")
+                 if any(n == m or n.startswith(m + ".") for m in HTTP_MODULES)]
     assert not offenders, offenders
 
 

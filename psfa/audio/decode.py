@@ -55,11 +55,7 @@ def _pcm16_wav(path: Path, sample_rate: int, max_seconds: float | None) -> np.nd
     frame-by-frame decode on a short request. None for any other file (PyAV decodes it)."""
     import wave
 
-    with open(path, "rb") as f:
-        head = f.read(12)
-    if head[:4] != b"RIFF" or head[8:12] != b"WAVE":
-        return None
-    try:
+    try:  # wave.open refuses anything but a RIFF/WAVE file (wave.Error)
         with wave.open(str(path), "rb") as w:
             if w.getsampwidth() != 2 or w.getframerate() != sample_rate or w.getcomptype() != "NONE":
                 return None

@@ -164,9 +164,10 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
 
 
 def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float | None, rng,
-               raw: bool = False) -> tuple[dict, list]:
+               raw: bool = False, breakdown: bool = False) -> tuple[dict, list]:
     """Pooled scores of one model + style over the validation clips (and the predictions); ``raw``:
-    the clips' audio as recorded, without their offset correction."""
+    the clips' audio as recorded, without their offset correction; ``breakdown``: with
+    :func:`~psfa.bench.metrics.error_breakdown` (pooled) under ``"breakdown"``."""
     per, preds = [], []
     for v in vals:
         audio = v.rec.audio if raw else v.audio
@@ -174,13 +175,14 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
         pred = _predict(ck, feat, style, audio, v.rec.num_frames)
         preds.append(pred)
         per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep),
-                    M.error_breakdown(pred, v.rec.displacements, topology, v.keep)))
+                    M.error_breakdown(pred, v.rec.displacements, topology, v.keep) if breakdown else {}))
     frames = sum(s.frames for s, _ in per)
     pooled: dict[str, Any] = {k: float(sum(getattr(s, k) * s.frames for s, _ in per) / max(frames, 1))
                               for k in ("avd_l", "avd_f", "static_l", "static_f", "gap_corr", "gap_corr_best",
                                         "amp_ratio")}
-    pooled["breakdown"] = {k: float(sum(b[k] * s.frames for s, b in per) / max(frames, 1))
-                           for k in (per[0][1] if per else {})}
+    if breakdown:
+        pooled["breakdown"] = {k: float(sum(b[k] * s.frames for s, b in per) / max(frames, 1))
+                               for k in (per[0][1] if per else {})}
     pooled["ratio_l"] = pooled["avd_l"] / max(pooled["static_l"], 1e-9)
     pooled["ratio_f"] = pooled["avd_f"] / max(pooled["static_f"], 1e-9)
     pooled["best_lag"] = per[0][0].best_lag if per else 0
@@ -232,7 +234,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         for bname in bases:
             ck, style, info = enrolled[bname][person.subject_id]
             feat = get_featurizer(ck.featurizer)
-            clean, preds = _score_all(ck, feat, style, v, topology, None, rng)
+            clean, preds = _score_all(ck, feat, style, v, topology, None, rng, breakdown=True)
             raw, _ = _score_all(ck, feat, style, v, topology, None, rng, raw=True)
             noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng)
             thr = M.closure_threshold([x.gt_gap for x in v], [x.spans for x in v])
