@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.audio.alignment import align_phones, bilabial_segments
 from psfa.audio.features import get_featurizer
 from psfa.audio.windows import audio_windows
 from psfa.data.corpus import Corpus
@@ -25,12 +26,15 @@ from psfa.data.synth import make_corpus
 from psfa.errors import InputMediaError, UserError
 from psfa.export.animation import Animation
 from psfa.files import atomic_write_json
+from psfa.inference.closures import ClosureShape, apply_closures, self_shape
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
 from psfa.inference.style import extract_style
 from psfa.progress import Progress
 from psfa.settings import get_settings
+from psfa.topology import get_topology
 from psfa.tracking import track
+from psfa.tracking.asr import transcribe
 from psfa.tracking.recording import Recording
 from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta, write_model_state
 from psfa.training.loop import train
@@ -158,10 +162,24 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
                     "enroll_seconds": round(time.perf_counter() - t0, 2)})
     meta = json.loads((out / "meta.json").read_text())
     meta.update({"style_code": code, "metrics": metrics})
+    closure = closure_shape(rec)
+    if closure is not None:
+        meta["closure"] = closure.to_dict()
     atomic_write_json(out / "meta.json", meta)
     atomic_write_json(out / "style.json", style_document(code, out, subject_id))
     style_report("style", 1.0)
     return EnrollResult(checkpoint_dir=out, style_code=code, metrics=metrics, quality=dict(rec.quality))
+
+
+def closure_shape(rec: Recording) -> ClosureShape | None:
+    """How the enrolled face closes its mouth (:mod:`psfa.inference.closures`), from its tracked frames;
+    None when the lips never move in them."""
+    centre = get_topology(rec.topology).centre_lip_pairs
+    try:
+        return ClosureShape.fit(rec.displacements, centre, keep=np.asarray(rec.confidence) > 0)
+    except ValueError as exc:
+        log.warning("no closure shape for this enrollment: %s", exc)
+        return None
 
 
 def _base_for(config, base_model: Path | str | None, topology: str) -> Path | None:
@@ -248,7 +266,8 @@ def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -
 
 
 def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress: Progress | None = None,
-            transcript: str | None = None, chunk: int | None = None, precision: str = "auto"):
+            transcript: str | None = None, chunk: int | None = None, precision: str = "auto",
+            recognise: bool = False):
     """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
 
     Loads the checkpoint and calls :func:`animate_loaded`; a long-lived process (the worker) keeps the
@@ -256,16 +275,20 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
     """
     ck = load_checkpoint(checkpoint_dir)
     return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
-                          precision)
+                          precision, recognise)
 
 
 def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,
-                   transcript: str | None = None, chunk: int | None = None, precision: str = "auto"):
+                   transcript: str | None = None, chunk: int | None = None, precision: str = "auto",
+                   recognise: bool = False):
     """:func:`animate` with a loaded checkpoint ``ck`` and its featurizer ``feat``.
 
     ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
     ``precision`` (``auto`` / ``fp32`` / ``bf16``): the audio encoder's arithmetic
-    (:mod:`psfa.inference.precision`).
+    (:mod:`psfa.inference.precision`). With a ``transcript`` (what is said, in English), the lips are
+    closed on every /p b m/ that forced alignment finds (:func:`close_bilabials`); with ``recognise`` and
+    no transcript, pocketsphinx recognises the words first (English; 0.2-0.4 s per second of speech on
+    the 2-core box). The animation's ``info["closures"]`` says how many and where the words came from.
     """
     report = progress or (lambda stage, fraction: None)
     report("animate", 0.0)
@@ -283,9 +306,35 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
                             code="style-mismatch")
     disp = generate(ck.model, windows, style, feat.silence, chunk=chunk, precision=precision,
                     progress=(lambda s, f: report("animate", 0.2 + 0.8 * f)) if chunk else None)
+    info = {}
+    words = "transcript" if transcript and transcript.strip() else None
+    if words is None and recognise:
+        transcript, words = transcribe(audio).text, "recognised"
+    if words and transcript:
+        disp, info["closures"] = close_bilabials(disp, audio, transcript, ck)
+        info["closures"]["words"] = words
     identity = ck.identity if ck.identity is not None else ck.topology.template
     anim = Animation(displacements=disp.astype(np.float32), identity=np.asarray(identity, np.float32),
                      triangles=ck.topology.triangles, fps=25.0, topology=ck.topology.name, audio=audio,
-                     sample_rate=16000)
+                     sample_rate=16000, info=info)
     report("animate", 1.0)
     return anim
+
+
+def close_bilabials(disp: np.ndarray, audio: np.ndarray, transcript: str, ck) -> tuple[np.ndarray, dict]:
+    """``disp (T, N, 3)`` with the lips closed on the /p b m/ of ``transcript`` aligned to ``audio (S,)``
+    16 kHz (:mod:`psfa.inference.closures`), and a summary: segments found, the closure shape's source
+    (``enrollment``: fitted on the enrollment's tracking and kept in the checkpoint; ``animation``: a
+    model enrolled before that, so fitted on the predicted motion itself)."""
+    centre = ck.topology.centre_lip_pairs
+    spans = [p.frames(25.0, len(disp)) for p in bilabial_segments(align_phones(audio, transcript))]
+    summary: dict = {"segments": len(spans), "shape": "enrollment" if "closure" in ck.meta else "animation"}
+    if not spans:
+        log.info("transcript given, but forced alignment found no /p b m/ to close")
+        return disp, summary
+    try:
+        shape = ClosureShape.from_dict(ck.meta["closure"]) if "closure" in ck.meta else self_shape(disp, centre)
+    except ValueError as exc:  # an animation too short or too still to fit a shape on
+        log.info("no closure shape (%s): lips left as predicted", exc)
+        return disp, dict(summary, segments=0)
+    return apply_closures(disp, spans, shape, centre), summary

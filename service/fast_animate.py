@@ -86,6 +86,8 @@ class FastAnimator:
         inp = job.input or {}
         if not set(inp.get("outputs") or ["npz"]) <= set(self.settings.fast_animate_outputs):
             return False
+        if inp.get("closures") == "recognise":  # speech recognition first: seconds, not milliseconds
+            return False
         if inp.get("source") == "audio":
             return float(inp.get("duration_s") or 1e9) <= self.settings.fast_animate_max_s
         if inp.get("source") == "text":

@@ -41,7 +41,7 @@ ALLOWED: dict[str, set[str]] = {
     "tracking": {"audio", "data", "progress", "topology"},
     "export": {"topology"},
     "render": {"export", "progress", "topology"},
-    "pipeline": {"audio", "data", "export", "inference", "progress", "settings", "tracking", "training"},
+    "pipeline": {"audio", "data", "export", "inference", "progress", "settings", "topology", "tracking", "training"},
     "doctor": {"audio", "settings"},
     "bench": {"audio", "data", "export", "inference", "models", "pipeline", "progress", "render", "settings",
               "topology", "tracking", "training"},

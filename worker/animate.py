@@ -47,8 +47,12 @@ def run_animate(run: JobRun) -> None:
             local = work / ("input" + audio_art.filename[audio_art.filename.rfind("."):])
             ctx.storage.download_to(audio_art.storage_key, local)
             audio = load_audio(local)
+    # what is said, when known: the lips close on its /p b m/ (psfa.pipeline.close_bilabials)
+    closures = inp.get("closures") or "auto"
+    transcript = None if closures == "off" else inp.get("text") if inp.get("source") == "text" else inp.get("transcript")
     with run.stage("animate", *INFER):
-        anim = cached.animate(ctx, audio, checkpoint, style.code, progress=run.progress)
+        anim = cached.animate(ctx, audio, checkpoint, style.code, progress=run.progress, transcript=transcript,
+                              recognise=closures == "recognise")
     artifacts: list[Artifact] = []
     outputs = list(inp.get("outputs") or ["npz"])
     with run.stage("export", *EXPORT):
@@ -64,7 +68,7 @@ def run_animate(run: JobRun) -> None:
             artifacts.append(_register(run, anim, "speech", speech, "-speech.wav"))
     output = {"frames": int(anim.num_frames), "fps": float(anim.fps), "duration_s": round(anim.duration, 3),
               "audio_seconds": round(len(audio) / 16000.0, 3), "style_version_id": style.id,
-              "subject_id": style.subject_id,
+              "subject_id": style.subject_id, **anim.info,
               "artifacts": [{"id": a.id, "format": a.meta["format"], "url": f"/v1/artifacts/{a.id}",
                              "size": a.size, "content_type": a.content_type} for a in artifacts]}
     run.succeed(output, artifacts)

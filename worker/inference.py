@@ -20,8 +20,10 @@ def load(ctx: WorkerContext, checkpoint_dir: Path):
     return ctx.cached_model(str(Path(checkpoint_dir).resolve()), lambda: load_checkpoint(checkpoint_dir))
 
 
-def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_code, progress=None):
-    """Speech ``(S,)`` 16 kHz -> Animation at 25 fps (as ``pipeline.animate``, with cached models)."""
+def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_code, progress=None,
+            transcript: str | None = None, recognise: bool = False):
+    """Speech ``(S,)`` 16 kHz -> Animation at 25 fps (as ``pipeline.animate``, with cached models; with a
+    ``transcript``, closed lips on its /p b m/)."""
     from psfa.audio.features import get_featurizer
     from psfa.pipeline import animate_loaded
 
@@ -29,7 +31,8 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
     ck = load(ctx, checkpoint_dir)
     feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
     with inference_threads(ctx):
-        return animate_loaded(audio, ck, feat, style_code, progress, precision=ctx.settings.inference_precision)
+        return animate_loaded(audio, ck, feat, style_code, progress, transcript=transcript,
+                              precision=ctx.settings.inference_precision, recognise=recognise)
 
 
 def inference_threads(ctx: WorkerContext):

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from psfa.audio.alignment import run_alignment
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
 from psfa.audio.espeak import get_engine
 from psfa.audio.frames import FEATURE_FPS, num_feature_frames
@@ -119,22 +120,7 @@ class Phones:
                 dec.add_word(w, pron, True)
         if not words:
             return []
-        pcm = self._pcm(audio)
-        try:
-            dec.set_align_text(" ".join(words))
-            dec.start_utt()
-            dec.process_raw(pcm, full_utt=True)
-            dec.end_utt()
-            if dec.hyp() is None:
-                return []
-            dec.set_alignment()
-            dec.start_utt()
-            dec.process_raw(pcm, full_utt=True)
-            dec.end_utt()
-            alignment = dec.get_alignment()
-        except RuntimeError as exc:
-            log.warning("phone alignment failed: %s", exc)
-            return []
+        alignment = run_alignment(dec, words, self._pcm(audio))
         if alignment is None:
             return []
         return [(p.name, p.start / 100.0, (p.start + p.duration) / 100.0) for p in alignment.phones()]

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from psfa.bench.bilabial import align_phones, bilabial_segments
+from psfa.audio.alignment import align_phones, bilabial_segments
 from psfa.bench.machine import cpu_model
 from psfa.bench.real import track_cached
 from psfa.export.animation import Animation

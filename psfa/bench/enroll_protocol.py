@@ -14,6 +14,12 @@ the person's own style, and scores it against the tracking of the validation cli
 - own-style gain: AVD-L with the other persons' enrolled models and styles over the own one, minus 1;
 - the same audio with white noise at ``noise_snr_db`` (AVD-L change against clean).
 
+``transcript_closures`` scores what a caller who sends the transcript gets (``psfa.pipeline.close_bilabials``:
+the lips closed on the aligned /p b m/). The clips come without a human transcript, so the transcript is
+pocketsphinx's recognition of the clip, the same text that places the scored /p b m/ segments: closure
+recall is then close to 1 by construction, and the figures that say whether it helps are the static
+ratio, the false closures and the closure gap error.
+
 Every base runs the same persons with the same code in one process, so figures compare as ratios; runs
 merged with ``--merge`` compare too, since the protocol is deterministic (the same run reproduces its
 figures to the last digit).
@@ -30,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from psfa.audio.alignment import align_phones, bilabial_segments
 from psfa.audio.augment import add_noise
 from psfa.audio.features import get_featurizer
 from psfa.bench import metrics as M
 from psfa.bench import plots
-from psfa.bench.bilabial import align_phones, bilabial_segments
 from psfa.bench.machine import markdown_header
 from psfa.bench.real import Source, concat_recordings, load_source
 from psfa.bench.report import table
@@ -42,7 +48,7 @@ from psfa.errors import UserError
 from psfa.export.animation import Animation
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
-from psfa.pipeline import default_base_model, enroll
+from psfa.pipeline import close_bilabials, closure_shape, default_base_model, enroll
 from psfa.progress import Progress
 from psfa.render import render_mp4
 from psfa.settings import get_settings
@@ -83,6 +89,8 @@ class EnrollProtocolConfig:
     """The enroll job's preset (``fast`` in the service; ``tiny`` in tests)."""
     overrides: tuple[tuple[str, object], ...] = ()
     """Preset fields changed for a schedule study (e.g. ``(("max_steps", 500),)``); none = the service."""
+    transcript_closures: bool = False
+    """Animate with the validation clip's transcript (lips closed on its /p b m/; see the module docstring)."""
 
 
 def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = PROTOCOL
@@ -153,7 +161,12 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
         meta = json.loads((work / "model" / "meta.json").read_text())
         info = {k: meta.get("metrics", {}).get(k) for k in _ENROLL_INFO}
         info["reused"] = True
-        return load_checkpoint(work / "model"), np.asarray(json.loads(done.read_text())["style_code"], np.float32), info
+        ck = load_checkpoint(work / "model")
+        if "closure" not in ck.meta:  # enrolled before closure shapes were kept: what enroll keeps now
+            shape = closure_shape(concat_recordings([load_source(s, cache) for s in person.train]))
+            if shape is not None:
+                ck.meta["closure"] = shape.to_dict()
+        return ck, np.asarray(json.loads(done.read_text())["style_code"], np.float32), info
     rec = concat_recordings([load_source(s, cache) for s in person.train])
     t0 = time.perf_counter()
     res = enroll(rec, work, preset=cfg.preset, base_model=base, aux_corpora=tuple(get_settings().aux_corpora),
@@ -164,15 +177,18 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
 
 
 def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float | None, rng,
-               raw: bool = False, breakdown: bool = False) -> tuple[dict, list]:
+               raw: bool = False, breakdown: bool = False, closures: bool = False) -> tuple[dict, list]:
     """Pooled scores of one model + style over the validation clips (and the predictions); ``raw``:
     the clips' audio as recorded, without their offset correction; ``breakdown``: with
-    :func:`~psfa.bench.metrics.error_breakdown` (pooled) under ``"breakdown"``."""
+    :func:`~psfa.bench.metrics.error_breakdown` (pooled) under ``"breakdown"``; ``closures``: animated
+    with the clip's transcript (:func:`psfa.pipeline.close_bilabials`)."""
     per, preds = [], []
     for v in vals:
         audio = v.rec.audio if raw else v.audio
         audio = audio if noise is None else add_noise(audio, noise, rng, "white")
         pred = _predict(ck, feat, style, audio, v.rec.num_frames)
+        if closures and v.rec.transcript:
+            pred = close_bilabials(pred, audio, v.rec.transcript, ck)[0]
         preds.append(pred)
         per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep),
                     M.error_breakdown(pred, v.rec.displacements, topology, v.keep) if breakdown else {}))
@@ -234,16 +250,18 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         for bname in bases:
             ck, style, info = enrolled[bname][person.subject_id]
             feat = get_featurizer(ck.featurizer)
-            clean, preds = _score_all(ck, feat, style, v, topology, None, rng, breakdown=True)
-            raw, _ = _score_all(ck, feat, style, v, topology, None, rng, raw=True)
-            noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng)
+            tc = cfg.transcript_closures
+            clean, preds = _score_all(ck, feat, style, v, topology, None, rng, breakdown=True, closures=tc)
+            raw, _ = _score_all(ck, feat, style, v, topology, None, rng, raw=True, closures=tc)
+            noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng, closures=tc)
             thr = M.closure_threshold([x.gt_gap for x in v], [x.spans for x in v])
             closure = M.closure_metrics([M.lip_gap(p, x.rec.identity, topology) for p, x in zip(preds, v)],
                                         [x.gt_gap for x in v], [x.spans for x in v], thr.threshold_mm)
             others = {}
             for q, (ck_q, style_q, _) in enrolled[bname].items():
                 if q != person.subject_id:
-                    others[q] = _score_all(ck_q, get_featurizer(ck_q.featurizer), style_q, v, topology, None, rng)[0]["avd_l"]
+                    others[q] = _score_all(ck_q, get_featurizer(ck_q.featurizer), style_q, v, topology, None, rng,
+                                           closures=tc)[0]["avd_l"]
             other_mean = float(np.mean(list(others.values()))) if others else float("nan")
             entry["bases"][bname] = {
                 "enroll": info, "featurizer": ck.featurizer, "clean": clean, "raw": raw, "noisy": noisy,
@@ -262,12 +280,19 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         results["by_base"][bname] = {
             k: float(np.mean([r["clean"][k] for r in rows])) for k in ("ratio_l", "gap_corr", "gap_corr_best", "amp_ratio")}
         results["by_base"][bname]["own_style_gain"] = float(np.mean([r["own_style_gain"] for r in rows]))
-        results["by_base"][bname]["closure_recall"] = float(np.nanmean([r["closure"]["recall"] for r in rows]))
-        results["by_base"][bname]["false_closures"] = float(np.nanmean([r["closure"]["false_closure_rate"] for r in rows]))
+        results["by_base"][bname]["closure_recall"] = _finite_mean([r["closure"]["recall"] for r in rows])
+        results["by_base"][bname]["false_closures"] = _finite_mean([r["closure"]["false_closure_rate"] for r in rows])
+        results["by_base"][bname]["closure_gap_mm"] = _finite_mean([r["closure"]["gap_error_mm"] for r in rows])
         results["by_base"][bname]["noisy_avd_l_change"] = float(np.mean([r["noisy_avd_l_change"] for r in rows]))
         results["by_base"][bname]["breakdown"] = {
             k: float(np.mean([r["clean"]["breakdown"][k] for r in rows])) for k in rows[0]["clean"]["breakdown"]}
     return results
+
+
+def _finite_mean(values) -> float:
+    """Mean of the finite values (None and NaN are persons without the figure); NaN when none is."""
+    kept = [float(v) for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(kept)) if kept else float("nan")
 
 
 def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarray], topology, out_dir: Path,
@@ -302,7 +327,8 @@ def enroll_markdown(results: dict) -> str:
              "neutral face (lower is better, 1 = no better than not moving); `corr` = inner-lip gap correlation "
              "(best within +-5 frames in brackets); `amp` = std of predicted / tracked gap; closures on /p b m/ "
              "from forced alignment; `own` = AVD-L gain of the person's own enrolled model and style over the other "
-             "persons'; `10 dB` = AVD-L change with white noise at 10 dB SNR; `A/V offset` = the training clip's "
+             "persons'; `closure gap` = mean |predicted - tracked| minimum inner-lip gap over the /p b m/ segments; "
+             "`10 dB` = AVD-L change with white noise at 10 dB SNR; `A/V offset` = the training clip's "
              "audio delay estimated by the enroll job (applied when trusted); `val A/V` = the same estimate for the "
              "validation clip (by the shipped base, for every base alike), applied before scoring; `ratio raw` = "
              "the ratio with the validation audio as recorded.", ""]
@@ -322,15 +348,16 @@ def enroll_markdown(results: dict) -> str:
             rows.append([p["name"], p["kind"], b["enroll"].get("steps"), offset, val_offset, c["avd_l"], c["static_l"],
                          c["ratio_l"], r["ratio_l"],
                          f"{c['gap_corr']:.2f} ({c['gap_corr_best']:.2f})", c["amp_ratio"], b["closure"]["recall"],
-                         b["closure"]["false_closure_rate"], f"{100 * b['own_style_gain']:.1f}%",
+                         b["closure"]["false_closure_rate"], b["closure"].get("gap_error_mm"), f"{100 * b['own_style_gain']:.1f}%",
                          f"{100 * b['noisy_avd_l_change']:+.1f}%"])
         lines.append(table(["person", "validation", "steps", "train A/V ms", "val A/V ms", "AVD-L mm", "static mm", "ratio", "ratio raw", "corr", "amp",
-                            "closure recall", "false closures", "own", "10 dB"], rows))
+                            "closure recall", "false closures", "closure gap mm", "own", "10 dB"], rows))
         s = results["by_base"][bname]
         lines += ["", f"Mean over persons: ratio {s['ratio_l']:.3f} (target <= 0.75), corr {s['gap_corr']:.2f} "
                   f"(best-lag {s['gap_corr_best']:.2f}; target >= 0.6), amp {s['amp_ratio']:.2f} (target 0.7-1.3), "
                   f"closure recall {s['closure_recall']:.2f} (>= 0.8), false closures {s['false_closures']:.2f} "
-                  f"(<= 0.1), own-style gain {100 * s['own_style_gain']:.1f}% (>= 3%), 10 dB "
+                  f"(<= 0.1), closure gap error {s.get('closure_gap_mm', float('nan')):.2f} mm, own-style gain "
+                  f"{100 * s['own_style_gain']:.1f}% (>= 3%), 10 dB "
                   f"{100 * s['noisy_avd_l_change']:+.1f}% (within 10%)."]
         lines += _breakdown(results, bname)
     if len(results["bases"]) > 1:
@@ -370,15 +397,16 @@ def _comparison(results: dict) -> list[str]:
     names = list(results["bases"])
     ref = names[0]
     keys = (("ratio_l", "{:.3f}"), ("gap_corr", "{:.2f}"), ("amp_ratio", "{:.2f}"), ("closure_recall", "{:.2f}"),
-            ("false_closures", "{:.2f}"))
-    means = [[f"`{b}`"] + [fmt.format(results["by_base"][b][k]) for k, fmt in keys]
+            ("false_closures", "{:.2f}"), ("closure_gap_mm", "{:.2f}"))
+    means = [[f"`{b}`"] + [fmt.format(results["by_base"][b].get(k, float("nan"))) for k, fmt in keys]
              + [f"{100 * results['by_base'][b]['own_style_gain']:.1f}%",
                 f"{100 * results['by_base'][b]['noisy_avd_l_change']:+.1f}%"] for b in names]
     per_person = [[p["name"]] + [f"{p['bases'][b]['clean']['ratio_l']:.3f}"
                                  + ("" if b == ref else f" ({p['bases'][b]['clean']['avd_l'] / max(p['bases'][ref]['clean']['avd_l'], 1e-9):.3f}x)")
                                  for b in names] for p in results["persons"]]
     return ["", "## All bases (means over persons)", "",
-            table(["base", "ratio", "corr", "amp", "closure recall", "false closures", "own", "10 dB"], means),
+            table(["base", "ratio", "corr", "amp", "closure recall", "false closures", "closure gap mm", "own", "10 dB"],
+                  means),
             "", f"## Static ratio per person (in brackets: AVD-L against `{ref}`)", "",
             table(["person"] + [f"`{b}`" for b in names], per_person)]
 
@@ -386,10 +414,14 @@ def _comparison(results: dict) -> list[str]:
 def _label_by_schedule(part: dict) -> dict:
     """``part`` with each base named after the run's schedule overrides too (``shipped max_steps=100``),
     so runs of one base with different schedules can be merged side by side."""
-    overrides = (part.get("config") or {}).get("overrides") or []
-    if not overrides:
+    config = part.get("config") or {}
+    overrides = config.get("overrides") or []
+    words = [f"{k}={_short(v)}" for k, v in overrides]
+    if config.get("transcript_closures"):
+        words.append("transcript closures")
+    if not words:
         return part
-    suffix = " ".join(f"{k}={_short(v)}" for k, v in overrides)
+    suffix = " ".join(words)
     name = {b: f"{b} {suffix}" for b in part["bases"]}
     persons = [dict(p, bases={name[b]: v for b, v in p["bases"].items()}) for p in part["persons"]]
     return dict(part, bases={name[b]: v for b, v in part["bases"].items()},
@@ -421,6 +453,10 @@ def merge_results(parts: list[dict]) -> dict:
         for mine, theirs in zip(out["persons"], part["persons"]):
             mine["bases"].update(theirs["bases"])
             mine["files"].update({f"{k}_{next(iter(part['bases']))}": v for k, v in theirs.get("files", {}).items()})
+    for bname, means in out["by_base"].items():  # runs from before the closure gap was averaged
+        if "closure_gap_mm" not in means:
+            means["closure_gap_mm"] = _finite_mean([p["bases"][bname]["closure"].get("gap_error_mm")
+                                                    for p in out["persons"]])
     out["seconds"] = max(p.get("seconds", 0.0) for p in parts)
     out["notes"] = list(dict.fromkeys(n for p in parts for n in p.get("notes", [])))
     out["machine"] = parts[0]["machine"]

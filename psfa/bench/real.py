@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from psfa.audio.alignment import align_phones, bilabial_segments
 from psfa.bench import metrics as M
 from psfa.bench import plots
-from psfa.bench.bilabial import align_phones, bilabial_segments
 from psfa.bench.config import RealQualityConfig
 from psfa.bench.variants import TrainedVariant, audio_driven, style_code_of, train_variant
 from psfa.data.corpus import Corpus

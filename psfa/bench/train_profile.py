@@ -27,7 +27,7 @@ from psfa.bench.machine import describe, markdown_header
 from psfa.bench.report import table, write_markdown, write_results
 from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.synth import make_corpus
-from psfa.training.step import train_step
+from psfa.training.step import joint_loss, train_step, two_pass_forward
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +86,8 @@ class ProfileConfig:
     dropouts: tuple[str, ...] = ("byte",)
     """``byte`` (the models' :class:`~psfa.models.dropout.ByteDropout`) and/or ``torch`` (``nn.Dropout``,
     the baseline before it), each profiled in the same run."""
+    compile: bool = False
+    """Also time each preset's step with the two-pass forward under ``torch.compile`` (inductor)."""
 
 
 def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int, dropout: str = "byte") -> dict:
@@ -125,6 +127,41 @@ def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int, dropout:
     }
 
 
+def compiled_rate(corpus_dir: Path, preset: str, steps: int) -> dict:
+    """Windows/s of ``steps`` joint steps with :func:`~psfa.training.step.two_pass_forward` compiled by
+    inductor (the loss, backward and Adam as usual), and the seconds the first, compiling step took.
+
+    Two things keep dynamo from tracing the models as trained: the style encoder's GRU (traced only with
+    ``allow_rnn``, experimental) and ``ByteDropout``'s in-place ``random_`` (not traceable), so the
+    compiled variant runs ``nn.Dropout``, which inductor draws inside its fused kernels."""
+    import torch._dynamo
+
+    s = step_setup(corpus_dir, preset, "torch")
+    model, cfg, opt, lips = s.model, s.config, s.optimizer, s.lip_pairs
+    batches = endless_batches(s.sampler)
+    torch._dynamo.config.allow_rnn = True
+    forward = torch.compile(lambda b: two_pass_forward(model, b, cfg), dynamic=False)
+
+    def step(batch) -> None:
+        model.train()
+        opt.zero_grad(set_to_none=True)
+        total, _ = joint_loss(forward(batch), batch, cfg, lips, model.history)
+        total.backward()
+        opt.step()
+
+    t0 = time.perf_counter()
+    step(next(batches))
+    first = time.perf_counter() - t0
+    rates = []
+    for _ in range(steps):
+        batch = next(batches)
+        t0 = time.perf_counter()
+        step(batch)
+        rates.append(2 * batch.motion_i.shape[0] / (time.perf_counter() - t0))
+    torch._dynamo.reset()
+    return {"windows_per_second_median": round(statistics.median(rates), 2), "first_step_seconds": round(first, 1)}
+
+
 def run(out_dir: Path, quick: bool, config: ProfileConfig | None = None, work: Path | None = None) -> dict:
     """Profile each preset's training step; ``quick`` profiles 2 steps of ``fast`` only (CI)."""
     cfg = config or (ProfileConfig(presets=("fast",), steps=2) if quick else ProfileConfig())
@@ -142,6 +179,9 @@ def run(out_dir: Path, quick: bool, config: ProfileConfig | None = None, work: P
             key = preset if len(cfg.dropouts) == 1 else f"{preset} ({dropout} dropout)"
             log.info("profiling %s", key)
             results["presets"][key] = profile_preset(cdir, preset, cfg.steps, cfg.top, dropout)
+        if cfg.compile:
+            log.info("timing %s compiled", preset)
+            results.setdefault("compiled", {})[preset] = compiled_rate(cdir, preset, cfg.steps)
     results["load_average_after"] = round(os.getloadavg()[0], 2)
     write_results(out_dir / "train_profile.json", results)
     write_markdown(out_dir / "train_profile.md", report(results))
@@ -162,6 +202,13 @@ def report(results: dict) -> str:
     lines = ["# Training step profile", "", markdown_header(results["machine"]), "",
              f"{results['steps']} steps per preset after one warm-up step, 16-window batches of a synthetic "
              "corpus; shares are of the operators' summed self CPU time.", "", table(head, rows)]
+    if results.get("compiled"):
+        eager = {name.split(" (")[0]: p["windows_per_second_median"] for name, p in presets.items()
+                 if "byte dropout" in name or " (" not in name}
+        lines += ["", "## `torch.compile` (inductor) of the two-pass forward", "",
+                  table(["preset", "eager windows/s", "compiled windows/s", "first (compiling) step, s"],
+                        [[k, eager.get(k, "-"), c["windows_per_second_median"], c["first_step_seconds"]]
+                         for k, c in results["compiled"].items()])]
     for name, p in presets.items():
         lines += ["", f"## `{name}`: top operators", "",
                   table(["operator", "category", "ms/step", "share", "calls/step"],
@@ -177,10 +224,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--dropouts", default="byte", help="byte, torch or both (torch,byte): one table")
+    ap.add_argument("--compile", action="store_true", help="also time each step with torch.compile (inductor)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     run(args.out, False, ProfileConfig(presets=tuple(args.presets.split(",")), steps=args.steps,
-                                       threads=args.threads, dropouts=tuple(args.dropouts.split(","))))
+                                       threads=args.threads, dropouts=tuple(args.dropouts.split(",")),
+                                       compile=args.compile))
 
 
 if __name__ == "__main__":

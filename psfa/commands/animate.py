@@ -20,6 +20,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chunk", type=int, default=None, help="decode in causal chunks of this many frames")
     p.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
                    help="audio encoder arithmetic (auto: bf16 on CPUs with AMX, else fp32)")
+    p.add_argument("--transcript", default=None, metavar="TEXT|@FILE",
+                   help="what is said (English text, or @file): the lips close on every /p b m/ it aligns to")
+    p.add_argument("--recognise-words", action="store_true",
+                   help="without --transcript: recognise the (English) words with pocketsphinx and close the lips "
+                        "on their /p b m/ (slower: 0.2-0.4 s per second of speech)")
     p.add_argument("-o", "--out", type=Path, required=True, help="animation .npz to write")
     p.set_defaults(func=run)
 
@@ -45,6 +50,16 @@ def resolve_style(spec: str | None, checkpoint: Path) -> list[float] | None:
     return read_style(spec)
 
 
+def read_transcript(spec: str | None) -> str | None:
+    """``--transcript``: the text itself, or ``@path`` for a UTF-8 text file."""
+    if spec is None or not spec.startswith("@"):
+        return spec
+    try:
+        return Path(spec[1:]).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"--transcript {spec}: cannot read it ({exc})") from exc
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -61,11 +76,13 @@ def run(args: argparse.Namespace) -> int:
             style = interpolate_styles(np.asarray(style), np.asarray(read_style(other)), float(alpha)).tolist()
         except ValueError as exc:
             raise UserError(f"--mix {args.mix!r}: {exc}") from exc
+    transcript = read_transcript(args.transcript)
     audio = load_audio(args.audio)
     with progress_bar("animate") as progress:
-        anim = animate(audio, model, style, progress=progress, chunk=args.chunk, precision=args.precision)
+        anim = animate(audio, model, style, progress=progress, transcript=transcript, chunk=args.chunk,
+                       precision=args.precision, recognise=args.recognise_words)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     anim.save_npz(args.out)
     sys.stdout.write(json.dumps({"animation": str(args.out), "frames": int(anim.displacements.shape[0]),
-                                 "seconds": round(anim.displacements.shape[0] / anim.fps, 2)}) + "\n")
+                                 "seconds": round(anim.displacements.shape[0] / anim.fps, 2), **anim.info}) + "\n")
     return 0

@@ -70,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--pose-anchor", type=float, default=None, metavar="SHARE",
                    help="with --enroll: share of the fine-tune's mean-pose shift taken back (0 = none; the "
                         "fast preset's default 0.5)")
+    q.add_argument("--transcript-closures", action="store_true",
+                   help="with --enroll: animate the validation clips with their transcript (lips closed on the "
+                        "aligned /p b m/), as a caller who sends the transcript gets")
     q.set_defaults(func=run_quality)
 
     s = bsub.add_parser("speed", help="tracking, training, inference RTF, FLOPs vs peak, render, API latency")
@@ -230,7 +233,9 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))
     res = run_enroll_protocol(bases, persons, args.work or _default_work("enroll"), out,
                               EnrollProtocolConfig(threads=args.threads, overrides=overrides,
-                                                   reuse_enrolled=args.reuse_enrolled), progress=_progress_bar())
+                                                   reuse_enrolled=args.reuse_enrolled,
+                                                   transcript_closures=args.transcript_closures),
+                              progress=_progress_bar())
     res.update({"machine": machine, "notes": notes, "seconds": round(time.perf_counter() - t0, 1)})
     write_results(out / "results.json", res)
     write_markdown(out / "report.md", enroll_markdown(res))

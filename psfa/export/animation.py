@@ -8,7 +8,7 @@ NPZ files hold plain arrays only and load with ``allow_pickle=False``.
 from __future__ import annotations
 
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,7 @@ class Animation:
         topology: name of the topology (e.g. ``"mediapipe468"``).
         audio: ``(S,)`` float32 mono in [-1, 1], or ``None``.
         sample_rate: sample rate of ``audio`` in Hz.
+        info: how it was made, for the caller (e.g. ``{"closures": {"segments": 12, ...}}``); not exported.
     """
 
     displacements: np.ndarray
@@ -60,6 +61,7 @@ class Animation:
     topology: str = "mediapipe468"
     audio: np.ndarray | None = None
     sample_rate: int = 16000
+    info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         d = np.asarray(self.displacements)

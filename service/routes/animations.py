@@ -27,7 +27,7 @@ from service.media import check_audio
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, StyleVersion, Subject
 from service.routes.common import scoped_get
-from service.schemas.animations import AnimationTextRequest, OutputFormat
+from service.schemas.animations import AnimationTextRequest, Closures, OutputFormat
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope
 from service.uploads import content_type_for, extension_for, spool
@@ -36,6 +36,7 @@ from service.webhooks import check_webhook_url
 router = APIRouter(prefix="/v1/animations", tags=["animations"], responses=PROBLEM_RESPONSES)
 
 _FORMATS = set(OutputFormat.__args__)  # type: ignore[attr-defined]
+TRANSCRIPT_MAX_CHARS = 20000
 _PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait=(\d+(?:\.\d+)?)")
 
 _MULTIPART_SCHEMA = {
@@ -46,6 +47,13 @@ _MULTIPART_SCHEMA = {
         "outputs": {"type": "string", "description": "Comma-separated: npz, obj, ply, glb, mp4, arkit",
                     "default": "npz"},
         "webhook": {"type": "string", "format": "uri"},
+        "transcript": {"type": "string", "maxLength": TRANSCRIPT_MAX_CHARS,
+                       "description": "What is said (English): the lips close on every /p b m/ that forced "
+                                      "alignment finds in the audio; the job's output says how many"},
+        "closures": {"type": "string", "enum": list(Closures.__args__), "default": "auto",  # type: ignore[attr-defined]
+                     "description": "`auto`: close the lips on the transcript's /p b m/ when one is given; "
+                                    "`recognise`: without a transcript, recognise the (English) words first "
+                                    "(0.2-0.4 s per second of speech; queued, never on the fast path); `off`"},
     },
 }
 
@@ -120,7 +128,8 @@ async def create_animation(request: Request, response: Response, principal: Prin
             return await _replayed(registry, principal, replay, response)
         style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
         job = animate_job(new_id("job"), principal.tenant_id, style,
-                          {"source": "text", "text": req.text, "voice": req.voice}, list(dict.fromkeys(req.outputs)),
+                          {"source": "text", "text": req.text, "voice": req.voice, "closures": req.closures},
+                          list(dict.fromkeys(req.outputs)),
                           max_attempts=settings.job_max_attempts, webhook_url=webhook)
         try:
             await run_in_threadpool(_store_job, registry, job, None, principal, key, op, fp)
@@ -134,9 +143,18 @@ async def create_animation(request: Request, response: Response, principal: Prin
         audio = form.get("audio")
         if not isinstance(audio, UploadFile):
             raise Problem("missing-file", "send the speech as a multipart file field named 'audio'")
-        fields = {k: form.get(k) for k in ("subject_id", "style_version_id", "outputs", "webhook")}
+        fields = {k: form.get(k) for k in ("subject_id", "style_version_id", "outputs", "webhook", "transcript",
+                                           "closures")}
         if any(v is not None and not isinstance(v, str) for v in fields.values()):
-            raise Problem("validation-error", "subject_id, style_version_id, outputs and webhook are text fields")
+            raise Problem("validation-error",
+                          "subject_id, style_version_id, outputs, webhook, transcript and closures are text fields")
+        fields["closures"] = fields["closures"] or "auto"
+        if fields["closures"] not in Closures.__args__:  # type: ignore[attr-defined]
+            raise Problem("validation-error", f"closures must be one of {', '.join(Closures.__args__)}; "  # type: ignore[attr-defined]
+                                              f"got {fields['closures']!r}")
+        if fields["transcript"] is not None and len(cast(str, fields["transcript"])) > TRANSCRIPT_MAX_CHARS:
+            raise Problem("validation-error", f"transcript is longer than {TRANSCRIPT_MAX_CHARS} characters")
+        fields["transcript"] = (cast(str, fields["transcript"]) or "").strip() or None
         if not fields["subject_id"] and not fields["style_version_id"]:
             raise Problem("validation-error", "give subject_id or style_version_id")
         outputs = _outputs(fields["outputs"])
@@ -176,7 +194,8 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
                         principal: Principal, registry, storage, settings: Settings, key: str | None, op: str):
     with spool(audio.file, settings) as up:
         fp = idempotency.fingerprint(op, [up.sha256, fields["subject_id"], fields["style_version_id"], outputs,
-                                          webhook])
+                                          webhook, *([fields["transcript"]] if fields["transcript"] else []),
+                                          *([fields["closures"]] if fields["closures"] != "auto" else [])])
         replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
         if replay:
             with registry.session() as s:
@@ -193,8 +212,12 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
     artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
                         filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
                         sha256=stored.sha256, storage_key=skey, meta=info.to_json())
-    job = animate_job(job_id, principal.tenant_id, style, {"source": "audio", "audio_artifact_id": artifact_id},
-                      outputs, max_attempts=settings.job_max_attempts, webhook_url=webhook,
+    speech = {"source": "audio", "audio_artifact_id": artifact_id}
+    if fields["transcript"]:
+        speech["transcript"] = fields["transcript"]
+    if fields["closures"] != "auto":
+        speech["closures"] = fields["closures"]
+    job = animate_job(job_id, principal.tenant_id, style, speech, outputs, max_attempts=settings.job_max_attempts, webhook_url=webhook,
                       measured={"duration_s": round(info.duration_s, 3)})
     try:
         _store_job(registry, job, artifact, principal, key, op, fp)

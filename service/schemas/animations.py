@@ -10,6 +10,11 @@ from pydantic import BaseModel, ConfigDict, Field, HttpUrl, model_validator
 #: a GLB with ARKit-named morph targets (``arkit-glb``).
 OutputFormat = Literal["npz", "obj", "ply", "glb", "mp4", "arkit"]
 
+#: Lip closures on /p b m/: ``auto`` when the words are known (a transcript, or a text request's text),
+#: ``recognise`` (uploaded audio without a transcript: pocketsphinx recognises the words first; English,
+#: slower, so never on the API's fast path), ``off``.
+Closures = Literal["auto", "recognise", "off"]
+
 
 class AnimationTextRequest(BaseModel):
     """Speak ``text`` with espeak-ng and animate it in a subject's style."""
@@ -21,6 +26,9 @@ class AnimationTextRequest(BaseModel):
     style_version_id: str | None = Field(default=None, max_length=40)
     outputs: list[OutputFormat] = Field(default_factory=lambda: list[OutputFormat](["npz"]), min_length=1, max_length=6)
     webhook: HttpUrl | None = None
+    closures: Closures = Field(default="auto", description="`auto`: close the lips on every /p b m/ of the text "
+                               "(forced alignment of the synthesized speech to it; the job's output says how many); "
+                               "`off`: as the audio encoder predicts them")
 
     @model_validator(mode="after")
     def _one_style(self) -> AnimationTextRequest:

@@ -308,6 +308,7 @@ def test_enroll_upload_preview_animate_download(live, browser, artifacts_dir, sh
         page.get_by_label("An audio file").check()
         assert page.get_by_label("Text to speak").is_hidden()
         page.get_by_label("Audio file (WAV").set_input_files(str(shared_data / "audio" / "a_en_voca_test_sentence.wav"))
+        page.get_by_label("Transcript (optional").fill("Severe myopia contributed to Ruth's inferiority complex.")
         page.get_by_role("checkbox", name="mp4").uncheck()
         page.get_by_role("checkbox", name="npz").check()
         page.get_by_role("button", name="Animate").click()
@@ -322,6 +323,8 @@ def test_enroll_upload_preview_animate_download(live, browser, artifacts_dir, sh
             assert _row(page, jid, "#subject-jobs").get_attribute("data-status") == "succeeded", \
                 f"{live.job(jid)}\n{live.log_tail()}"
         assert live.job(audio_job)["input"]["source"] == "audio"
+        assert live.job(audio_job)["input"]["transcript"].startswith("Severe myopia")
+        assert live.job(audio_job)["output"]["closures"]["segments"] >= 3  # m(yopia), (contri)b(uted), (co)mp(lex)
         assert _row(page, audio_job, "#subject-jobs").locator(".job-downloads").get_by_role("link", name="npz").count() == 1
         with page.expect_download() as dl:
             _row(page, text_job, "#subject-jobs").locator(".job-downloads").get_by_role("link", name="mp4").click()

@@ -37,6 +37,16 @@ def test_train_style_animate(tmp_path, capsys):
     anim = Animation.load_npz(npz)
     assert anim.displacements.shape == (int(len(audio) / 640), 468, 3)
     capsys.readouterr()
+    said = tmp_path / "said.txt"
+    said.write_text(clip.transcript)
+    assert main(["animate", str(wav), "--model", str(ck), "--style", str(style), "--transcript", f"@{said}",
+                 "-o", str(npz)]) == 0
+    closures = json.loads(capsys.readouterr().out)["closures"]
+    assert any(c in clip.transcript.lower() for c in "pbm"), clip.transcript
+    assert closures["shape"] == "animation" and closures["segments"] >= 1  # a model not enrolled: its own motion
+    assert main(["animate", str(wav), "--model", str(ck), "--transcript", f"@{tmp_path / 'nope.txt'}",
+                 "-o", str(npz)]) == 2
+    assert "--transcript" in capsys.readouterr().err
     assert main(["style", str(tmp_path / "missing"), str(corpus.root), "-o", str(style)]) == 2
     assert "not a folder" in capsys.readouterr().err
     assert main(["train", "--preset", "nope", "--corpus", str(corpus.root), "-o", str(ck)]) == 2

@@ -168,3 +168,47 @@ def test_job_logs_of_a_fast_job_are_those_of_a_worker_job(warm_api, media, publi
         lines = [m for (m,) in s.query(JobLog.message).filter(JobLog.job_id == job["id"]).order_by(JobLog.id)]
     assert lines[0].startswith("attempt 1 started on api@")
     assert lines[1:] == ["stage prepare", "stage animate", "stage export", "succeeded"]
+
+
+def test_text_and_transcripts_close_the_lips_on_their_bilabials(warm_api, tmp_path, published) -> None:
+    """A text request closes the lips on the /p b m/ of its own text unless ``closures`` is ``off``; an
+    uploaded recording does with a ``transcript`` field; the job's output says how many were closed and
+    from which words; ``closures=recognise`` (speech recognition first) is queued, not run here; an
+    over-long transcript or an unknown ``closures`` is refused before anything is stored."""
+    pytest.importorskip("pocketsphinx")
+    import numpy as np
+
+    from psfa.data.synth import Subject, render_sentence
+    from psfa.export.wav import write_wav
+
+    api, sub = warm_api
+    text = "Bring me the blue paper from the big brown box."
+    r = api.client.post("/v1/animations", headers=api.h(Prefer="wait=60"), json={"text": text, "subject_id": sub})
+    assert r.status_code == 200, r.text
+    out = r.json()["output"]
+    assert out["closures"]["segments"] >= 5 and out["closures"]["shape"] == "animation"  # the base: no enrollment
+    r = api.client.post("/v1/animations", headers=api.h(Prefer="wait=60"),
+                        json={"text": text, "subject_id": sub, "closures": "off"})
+    assert r.status_code == 200 and "closures" not in r.json()["output"]
+
+    wav = write_wav(tmp_path / "said.wav", render_sentence(text, Subject(id="S03"), seed=2).audio, 16000)
+    with open(wav, "rb") as f:
+        r = api.client.post("/v1/animations", headers=api.h(Prefer="wait=60"),
+                            data={"subject_id": sub, "transcript": text}, files={"audio": ("s.wav", f)})
+    assert r.status_code == 200, r.text
+    job = r.json()
+    assert job["input"]["transcript"] == text and job["output"]["closures"]["segments"] >= 5
+    assert job["output"]["closures"]["words"] == "transcript" and np.isfinite(job["output"]["duration_s"])
+    assert not published
+    with open(wav, "rb") as f:
+        r = api.client.post("/v1/animations", headers=api.h(), data={"subject_id": sub, "closures": "recognise"},
+                            files={"audio": ("s.wav", f)})
+    assert r.status_code == 202 and r.json()["input"]["closures"] == "recognise"
+    assert published == [r.json()["id"]]  # recognition takes seconds: the queue, not the API process
+    for data, word in (({"transcript": "b" * 20001}, "transcript"), ({"closures": "always"}, "closures")):
+        with open(wav, "rb") as f:
+            r = api.client.post("/v1/animations", headers=api.h(), data={"subject_id": sub, **data},
+                                files={"audio": ("s.wav", f)})
+        assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
+        assert word in r.json()["detail"]
+    assert len(published) == 1

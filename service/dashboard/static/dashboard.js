@@ -351,6 +351,8 @@
         var data = new FormData();
         data.append("style_version_id", style);
         data.append("outputs", outputs.join(","));
+        var said = animateForm.elements.transcript.value.trim();
+        if (said) data.append("transcript", said);
         data.append("audio", file, file.name);
         bar.hidden = false;
         bar.value = 0;

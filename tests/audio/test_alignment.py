@@ -8,7 +8,7 @@ pytest.importorskip("pocketsphinx")
 
 
 def test_alignment_finds_bilabials(tmp_path):
-    from psfa.bench.bilabial import align_phones, bilabial_segments
+    from psfa.audio.alignment import align_phones, bilabial_segments
     from psfa.data.synth import Subject, render_sentence
 
     r = render_sentence("Bring me the blue paper from the big brown box.", Subject(id="S01"), seed=0)

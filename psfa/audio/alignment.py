@@ -1,4 +1,4 @@
-"""Bilabial segments (/p b m/) of speech by forced alignment with pocketsphinx.
+"""Forced alignment of speech to its transcript with pocketsphinx, and its bilabial (/p b m/) segments.
 
 The aligner needs the transcript. Words missing from pocketsphinx's dictionary are dropped (the
 alignment then skips them as noise); when nothing can be aligned an empty list comes back.
@@ -57,7 +57,7 @@ def align_phones(audio: np.ndarray, transcript: str, sample_rate: int = 16000) -
         words = _dictionary_words(decoder, transcript)
         if not words:
             return []
-        alignment = _run_alignment(decoder, words, pcm)
+        alignment = run_alignment(decoder, words, pcm)
         if alignment is not None:
             break
     if alignment is None:
@@ -73,7 +73,8 @@ def align_phones(audio: np.ndarray, transcript: str, sample_rate: int = 16000) -
     return out
 
 
-def _run_alignment(decoder, words: list[str], pcm: bytes):
+def run_alignment(decoder, words: list[str], pcm: bytes):
+    """pocketsphinx's two passes (text, then phones) over 16 kHz int16 ``pcm``: its alignment, or None."""
     try:
         decoder.set_align_text(" ".join(words))
         decoder.start_utt()
