@@ -5,6 +5,8 @@ The service, the workers and the CLI all read this; the ML modules themselves ta
 
 from __future__ import annotations
 
+import os
+
 from enum import Enum
 from pathlib import Path
 from typing import Literal
@@ -120,6 +122,15 @@ class Settings(BaseSettings):
     inference_threads: int = Field(default=1, ge=0)
     """torch threads of an animation's network (0: torch's default). One thread measured 6-8x faster
     than two on the busy 2-core project machine (oversubscribed cores) and about as fast when quiet."""
+    train_threads: int = Field(default=0, ge=0)
+    """torch threads of an enrollment's fine-tune; 0: all cores but one (one thread on a 2-core host),
+    so the API, animations and tracking keep a core. On the 2-core box beside one busy core, 2 threads
+    took 1.62-1.65 s a step and 1 thread 0.78-0.79; quiet, 2 threads 0.61-0.73 and 1 thread 0.76-0.81
+    (docs/deploy.md)."""
+
+    def fine_tune_threads(self) -> int:
+        """:attr:`train_threads`, with 0 resolved to the cores of this host but one (at least 1)."""
+        return self.train_threads or max(1, (os.cpu_count() or 1) - 1)
 
     @model_validator(mode="after")
     def _check(self) -> Settings:

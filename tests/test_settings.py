@@ -40,3 +40,20 @@ def test_bad_values_rejected(settings_env, monkeypatch) -> None:
     monkeypatch.setenv("PSFA_PORT", "70000")
     with pytest.raises(ValidationError):
         Settings()
+
+
+def test_fine_tune_threads_leave_a_core_to_the_rest(monkeypatch) -> None:
+    """``PSFA_TRAIN_THREADS`` 0 (the default) is every core but one, never fewer than one; any other
+    value is taken as it is."""
+    import os
+
+    from psfa.settings import Settings
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert Settings().fine_tune_threads() == 1
+    monkeypatch.setattr(os, "cpu_count", lambda: 16)
+    assert Settings().fine_tune_threads() == 15
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert Settings().fine_tune_threads() == 1
+    monkeypatch.setenv("PSFA_TRAIN_THREADS", "3")
+    assert Settings().fine_tune_threads() == 3

@@ -50,7 +50,8 @@ def run_enroll(run: JobRun) -> None:
         recording = _tracked_recording(run, local, work)
         result = pipeline.enroll(recording, work / "enroll", preset=inp.get("preset", "fast"),
                                  transcript=inp.get("transcript") or None, progress=run.progress,
-                                 base_model=ctx.settings.base_model_dir, aux_corpora=tuple(ctx.settings.aux_corpora))
+                                 base_model=ctx.settings.base_model_dir, aux_corpora=tuple(ctx.settings.aux_corpora),
+                                 threads=ctx.settings.fine_tune_threads())
     if result.metrics.get("budget_met") is False:
         run.log(f"fine-tuning got {result.metrics.get('steps')} of {result.metrics.get('steps_planned')} planned "
                 "steps before its time cap: the style version records this (metrics.budget_met false) and is "
