@@ -6,7 +6,6 @@ The service, the workers and the CLI all read this; the ML modules themselves ta
 from __future__ import annotations
 
 import os
-
 from enum import Enum
 from pathlib import Path
 from typing import Literal
