@@ -102,7 +102,11 @@ def test_two_api_processes_serve_with_the_embedded_worker(tmp_path) -> None:
         assert health and health["embedded_worker"]["state"] == "running", (tmp_path / "service.log").read_text()[-3000:]
         assert health["embedded_worker"]["pid"] and health["fast_path"] is None
         assert set(health["checks"]["workers"]["models"].values()) <= {"warm", "warming", "cold"}
+        # the first serving process may answer before the second has started (a busy 2-core box)
         text = (tmp_path / "service.log").read_text()
+        while text.count("Started server process") < 2 and time.monotonic() < deadline + 30:
+            time.sleep(0.3)
+            text = (tmp_path / "service.log").read_text()
         assert text.count("Started server process") == 2, text[-3000:]
     finally:
         os.killpg(proc.pid, signal.SIGINT)
