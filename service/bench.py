@@ -16,7 +16,6 @@ import json
 import logging
 import os
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -29,22 +28,18 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from service.bench_service import free_port, stop_group
+
 log = logging.getLogger(__name__)
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("PSFA_SHARED_DATA", REPO.parent / "shared" / "data"))
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:
     """``python -m service`` in a subprocess on a fresh data dir."""
 
     def __init__(self, data_dir: Path, worker: bool, extra_env: dict | None = None) -> None:
-        self.port = _free_port()
+        self.port = free_port()
         self.env = {k: v for k, v in os.environ.items() if not k.startswith("PSFA_") or k == "PSFA_SHARED_DATA"}
         self.env.update({"PSFA_DATA_DIR": str(data_dir), "PSFA_PORT": str(self.port), "PSFA_LOG_LEVEL": "WARNING",
                          "PSFA_BOOTSTRAP_DEV_KEYS": "false", "PSFA_MAX_UPLOAD_MB": "200"})
@@ -88,14 +83,7 @@ class Server:
         return -1
 
     def stop(self) -> None:
-        import signal
-
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
+        stop_group(self.proc, 30)
         self.log.close()
 
 

@@ -40,10 +40,23 @@ reg.dispose()
 """
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A loopback TCP port nobody listens on now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def stop_group(proc: subprocess.Popen, timeout: float) -> None:
+    """SIGINT to the process group of ``proc`` (started with ``start_new_session``), SIGKILL after ``timeout`` s."""
+    import signal
+
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
 
 
 def _plain_uvicorn_shim(folder: Path) -> Path:
@@ -68,7 +81,7 @@ class Service:
     def start(self) -> None:
         self.data = self.work / "data"
         self.data.mkdir(parents=True)
-        self.port = _free_port()
+        self.port = free_port()
         env = {k: v for k, v in os.environ.items() if not k.startswith("PSFA_") or k == "PSFA_SHARED_DATA"}
         path = [str(self.root)] + ([str(_plain_uvicorn_shim(self.work / "shim"))] if self.hide_fast_uvicorn else [])
         env.update({"PSFA_DATA_DIR": str(self.data), "PSFA_PORT": str(self.port), "PSFA_BOOTSTRAP_DEV_KEYS": "false",
@@ -142,14 +155,7 @@ class Service:
         return (self.work / "service.log").read_text(errors="replace")[-3000:]
 
     def stop(self) -> None:
-        import signal
-
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(40)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
+        stop_group(self.proc, 40)
         self.log.close()
 
 
