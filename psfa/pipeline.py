@@ -321,13 +321,16 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
     return anim
 
 
-def close_bilabials(disp: np.ndarray, audio: np.ndarray, transcript: str, ck) -> tuple[np.ndarray, dict]:
+def close_bilabials(disp: np.ndarray, audio: np.ndarray, transcript: str, ck,
+                    spans: list[tuple[int, int]] | None = None) -> tuple[np.ndarray, dict]:
     """``disp (T, N, 3)`` with the lips closed on the /p b m/ of ``transcript`` aligned to ``audio (S,)``
     16 kHz (:mod:`psfa.inference.closures`), and a summary: segments found, the closure shape's source
     (``enrollment``: fitted on the enrollment's tracking and kept in the checkpoint; ``animation``: a
-    model enrolled before that, so fitted on the predicted motion itself)."""
+    model enrolled before that, so fitted on the predicted motion itself). ``spans``: the 25 fps frame
+    spans of those /p b m/ when the caller has aligned this audio and transcript already."""
     centre = ck.topology.centre_lip_pairs
-    spans = [p.frames(25.0, len(disp)) for p in bilabial_segments(align_phones(audio, transcript))]
+    if spans is None:
+        spans = [p.frames(25.0, len(disp)) for p in bilabial_segments(align_phones(audio, transcript))]
     summary: dict = {"segments": len(spans), "shape": "enrollment" if "closure" in ck.meta else "animation"}
     if not spans:
         log.info("transcript given, but forced alignment found no /p b m/ to close")

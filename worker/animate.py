@@ -49,7 +49,9 @@ def run_animate(run: JobRun) -> None:
             audio = load_audio(local)
     # what is said, when known: the lips close on its /p b m/ (psfa.pipeline.close_bilabials)
     closures = inp.get("closures") or "auto"
-    transcript = None if closures == "off" else inp.get("text") if inp.get("source") == "text" else inp.get("transcript")
+    transcript = inp.get("text") if inp.get("source") == "text" else inp.get("transcript")
+    if closures == "off":
+        transcript = None
     with run.stage("animate", *INFER):
         anim = cached.animate(ctx, audio, checkpoint, style.code, progress=run.progress, transcript=transcript,
                               recognise=closures == "recognise")

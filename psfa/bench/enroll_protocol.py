@@ -187,8 +187,9 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
         audio = v.rec.audio if raw else v.audio
         audio = audio if noise is None else add_noise(audio, noise, rng, "white")
         pred = _predict(ck, feat, style, audio, v.rec.num_frames)
-        if closures and v.rec.transcript:
-            pred = close_bilabials(pred, audio, v.rec.transcript, ck)[0]
+        if closures and v.rec.transcript:  # the clean audio's /p b m/ are aligned once, in _validation
+            spans = v.spans if noise is None and not raw else None
+            pred = close_bilabials(pred, audio, v.rec.transcript, ck, spans)[0]
         preds.append(pred)
         per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep),
                     M.error_breakdown(pred, v.rec.displacements, topology, v.keep) if breakdown else {}))

@@ -36,6 +36,7 @@ from service.webhooks import check_webhook_url
 router = APIRouter(prefix="/v1/animations", tags=["animations"], responses=PROBLEM_RESPONSES)
 
 _FORMATS = set(OutputFormat.__args__)  # type: ignore[attr-defined]
+_CLOSURES: tuple[str, ...] = Closures.__args__  # type: ignore[attr-defined]
 TRANSCRIPT_MAX_CHARS = 20000
 _PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait=(\d+(?:\.\d+)?)")
 
@@ -50,7 +51,7 @@ _MULTIPART_SCHEMA = {
         "transcript": {"type": "string", "maxLength": TRANSCRIPT_MAX_CHARS,
                        "description": "What is said (English): the lips close on every /p b m/ that forced "
                                       "alignment finds in the audio; the job's output says how many"},
-        "closures": {"type": "string", "enum": list(Closures.__args__), "default": "auto",  # type: ignore[attr-defined]
+        "closures": {"type": "string", "enum": list(_CLOSURES), "default": "auto",
                      "description": "`auto`: close the lips on the transcript's /p b m/ when one is given; "
                                     "`recognise`: without a transcript, recognise the (English) words first "
                                     "(0.2-0.4 s per second of speech; queued, never on the fast path); `off`"},
@@ -149,9 +150,8 @@ async def create_animation(request: Request, response: Response, principal: Prin
             raise Problem("validation-error",
                           "subject_id, style_version_id, outputs, webhook, transcript and closures are text fields")
         fields["closures"] = fields["closures"] or "auto"
-        if fields["closures"] not in Closures.__args__:  # type: ignore[attr-defined]
-            raise Problem("validation-error", f"closures must be one of {', '.join(Closures.__args__)}; "  # type: ignore[attr-defined]
-                                              f"got {fields['closures']!r}")
+        if fields["closures"] not in _CLOSURES:
+            raise Problem("validation-error", f"closures must be one of {', '.join(_CLOSURES)}; got {fields['closures']!r}")
         if fields["transcript"] is not None and len(cast(str, fields["transcript"])) > TRANSCRIPT_MAX_CHARS:
             raise Problem("validation-error", f"transcript is longer than {TRANSCRIPT_MAX_CHARS} characters")
         fields["transcript"] = (cast(str, fields["transcript"]) or "").strip() or None
