@@ -22,8 +22,9 @@ from pathlib import Path
 
 import torch
 from torch.profiler import ProfilerActivity, profile
+from torch.utils.flop_counter import FlopCounterMode
 
-from psfa.bench.machine import describe, markdown_header
+from psfa.bench.machine import describe, markdown_header, peak_matmul_flops
 from psfa.bench.report import table, write_markdown, write_results
 from psfa.bench.train_setup import endless_batches, step_setup
 from psfa.data.synth import make_corpus
@@ -103,6 +104,8 @@ def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int, dropout:
         train_step(model, batch, cfg, opt, lips)
         windows = 2 * batch.motion_i.shape[0]
         rates.append(windows / (time.perf_counter() - t0))
+    with FlopCounterMode(display=False) as flops:
+        train_step(model, next(batches), cfg, opt, lips)
     profiled = [next(batches) for _ in range(steps)]
     t0 = time.perf_counter()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
@@ -118,6 +121,7 @@ def profile_preset(corpus_dir: Path, preset: str, steps: int, top: int, dropout:
     return {
         "windows_per_step": windows, "window_frames": cfg.window + cfg.history,
         "windows_per_second_median": round(statistics.median(rates), 2),
+        "matmul_gflop_per_window": round(flops.get_total_flops() / windows / 1e9, 3),
         "profiled_ms_per_step": round(wall * 1e3 / steps, 1), "self_ms_per_step": round(total, 1),
         "ops_per_step": sum(c for _, _, c in ops),
         "categories": {k: {"ms": round(v, 2), "share": round(v / total, 4)}
@@ -173,7 +177,8 @@ def run(out_dir: Path, quick: bool, config: ProfileConfig | None = None, work: P
     cdir = work / "corpus"
     if not (cdir / "index.json").is_file():
         make_corpus(cdir, subjects=3, sentences=6, seed=0)
-    results: dict = {"machine": describe(), "steps": cfg.steps, "presets": {}}
+    results: dict = {"machine": describe(), "steps": cfg.steps, "presets": {},
+                     "peak_matmul_gflops": round(peak_matmul_flops() / 1e9, 1)}
     for preset in cfg.presets:
         for dropout in cfg.dropouts:
             key = preset if len(cfg.dropouts) == 1 else f"{preset} ({dropout} dropout)"
@@ -197,6 +202,13 @@ def report(results: dict) -> str:
     rows = [["windows/s (median, unprofiled)", *[p["windows_per_second_median"] for p in presets.values()]],
             ["ms per step (profiled)", *[p["profiled_ms_per_step"] for p in presets.values()]],
             ["operator calls per step", *[p["ops_per_step"] for p in presets.values()]]]
+    peak = results.get("peak_matmul_gflops")
+    if peak and all("matmul_gflop_per_window" in p for p in presets.values()):
+        per = [p["matmul_gflop_per_window"] for p in presets.values()]
+        rows += [["matmul GFLOP per window (forward + backward)", *per],
+                 [f"windows/s if every matmul ran at the sgemm peak ({peak} GFLOP/s)", *[round(peak / g, 1) for g in per]],
+                 ["share of that bound reached", *[f"{100 * p['windows_per_second_median'] * g / peak:.0f}%"
+                                                   for p, g in zip(presets.values(), per, strict=True)]]]
     rows += [[c, *[f"{100 * p['categories'].get(c, {}).get('share', 0.0):.1f}%" for p in presets.values()]]
              for c in cats]
     lines = ["# Training step profile", "", markdown_header(results["machine"]), "",

@@ -29,4 +29,9 @@ def test_profile_of_a_tiny_training_step(tmp_path) -> None:
     assert len(tiny["top_ops"]) == 5 and tiny["top_ops"][0]["ms"] >= tiny["top_ops"][-1]["ms"]
     saved = json.loads((tmp_path / "out" / "train_profile.json").read_text())
     assert saved["presets"]["tiny"]["ops_per_step"] == tiny["ops_per_step"]
-    assert "| matmul / conv |" in (tmp_path / "out" / "train_profile.md").read_text()
+    md = (tmp_path / "out" / "train_profile.md").read_text()
+    assert "| matmul / conv |" in md
+    # the FLOP bound: the step's matmul work per window against the sgemm peak of the same run
+    assert tiny["matmul_gflop_per_window"] > 0 and res["peak_matmul_gflops"] > 0
+    bound = round(res["peak_matmul_gflops"] / tiny["matmul_gflop_per_window"], 1)
+    assert f"| windows/s if every matmul ran at the sgemm peak ({res['peak_matmul_gflops']} GFLOP/s) | {bound}" in md
