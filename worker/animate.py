@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 
 from service.domain.keys import job_output_key, job_outputs_prefix
+from service.domain.records import stored_artifact
 from service.registry.ids import new_id
 from service.registry.models import Artifact, StyleVersion
 from service.uploads import content_type_for
@@ -109,7 +110,6 @@ def _register(run: JobRun, anim, fmt: str, path, name_suffix: str) -> Artifact:
     ext = path.suffix
     key = job_output_key(job.tenant_id, job.id, art_id, ext)
     stored = ctx.storage.put_file(key, path)
-    return Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=None, job_id=job.id, kind=fmt,
-                    filename=f"animation-{job.id}{name_suffix}",
-                    content_type="video/mp4" if fmt == "mp4" else content_type_for(ext), size=stored.size,
-                    sha256=stored.sha256, storage_key=key, meta={"format": fmt, "frames": int(anim.num_frames)})
+    return stored_artifact(art_id, job.tenant_id, stored, kind=fmt, filename=f"animation-{job.id}{name_suffix}",
+                           content_type="video/mp4" if fmt == "mp4" else content_type_for(ext), job_id=job.id,
+                           meta={"format": fmt, "frames": int(anim.num_frames)})

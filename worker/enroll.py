@@ -7,10 +7,11 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from service.domain.keys import preview_key, recording_prefix, style_checkpoint_prefix
 from service.domain.problems import problem_body
+from service.domain.records import register_style_version, stored_artifact
 from service.media import check_video
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, Recording, StyleVersion, Subject, SubjectStatus
@@ -118,16 +119,11 @@ def _tracked_recording(run: JobRun, video: Path, work: Path) -> Path:
 
 
 def _register(ctx: WorkerContext, job: Job, sv_id: str, ck_key: str, result) -> int:
+    assert job.subject_id is not None  # an enroll job belongs to its subject
     with ctx.registry.session() as s:
-        existing = s.get(StyleVersion, sv_id)
-        if existing is not None:
-            existing.code, existing.metrics, existing.checkpoint_key = list(result.style_code), result.metrics, ck_key
-            return existing.version
-        latest = s.scalar(select(func.max(StyleVersion.version)).where(StyleVersion.subject_id == job.subject_id))
-        version = (latest or 0) + 1
-        s.add(StyleVersion(id=sv_id, tenant_id=job.tenant_id, subject_id=job.subject_id, version=version,
-                           code=list(result.style_code), checkpoint_key=ck_key, metrics=dict(result.metrics),
-                           preset=job.input.get("preset", "fast"), job_id=job.id))
+        version = register_style_version(s, sv_id, tenant_id=job.tenant_id, subject_id=job.subject_id,
+                                         job_id=job.id, code=result.style_code, checkpoint_key=ck_key,
+                                         metrics=result.metrics, preset=job.input.get("preset", "fast"))
         rec = s.scalar(select(Recording).where(Recording.subject_id == job.subject_id).order_by(Recording.id))
         if rec is not None:
             rec.quality = dict(result.quality)
@@ -152,10 +148,10 @@ def _preview(run: JobRun, sv_id: str, result) -> str:
     key = preview_key(job.tenant_id, job.subject_id, art_id)
     stored = ctx.storage.put_file(key, path)
     with ctx.registry.session() as s:
-        s.add(Artifact(id=art_id, tenant_id=job.tenant_id, subject_id=job.subject_id, job_id=job.id,
-                       kind="preview-mp4", filename=f"preview-{sv_id}.mp4", content_type="video/mp4",
-                       size=stored.size, sha256=stored.sha256, storage_key=key,
-                       meta={"style_version_id": sv_id, "sentence": REFERENCE_SENTENCE, "frames": anim.num_frames}))
+        s.add(stored_artifact(art_id, job.tenant_id, stored, kind="preview-mp4", filename=f"preview-{sv_id}.mp4",
+                              content_type="video/mp4", subject_id=job.subject_id, job_id=job.id,
+                              meta={"style_version_id": sv_id, "sentence": REFERENCE_SENTENCE,
+                                    "frames": anim.num_frames}))
         sv = s.get(StyleVersion, sv_id)
         if sv is not None:
             sv.preview_artifact_id = art_id

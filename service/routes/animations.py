@@ -23,6 +23,7 @@ from service.domain.envelopes import render_job
 from service.domain.jobs import animate_job
 from service.domain.keys import job_input_key, job_prefix
 from service.domain.problems import Problem
+from service.domain.records import stored_artifact
 from service.media import check_audio
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, StyleVersion, Subject
@@ -209,9 +210,9 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
         ext = extension_for(info.format)
         skey = job_input_key(principal.tenant_id, job_id, artifact_id, ext)
         stored = storage.put_file(skey, up.path)
-    artifact = Artifact(id=artifact_id, tenant_id=principal.tenant_id, job_id=job_id, kind="upload-audio",
-                        filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
-                        sha256=stored.sha256, storage_key=skey, meta=info.to_json())
+    artifact = stored_artifact(artifact_id, principal.tenant_id, stored, kind="upload-audio",
+                               filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), job_id=job_id,
+                               meta=info.to_json())
     speech = {"source": "audio", "audio_artifact_id": artifact_id}
     if fields["transcript"]:
         speech["transcript"] = fields["transcript"]

@@ -17,6 +17,7 @@ from service.domain.envelopes import render_job
 from service.domain.jobs import enroll_job
 from service.domain.keys import subject_prefix, subject_upload_key
 from service.domain.problems import Problem
+from service.domain.records import stored_artifact
 from service.media import check_video
 from service.registry.ids import new_id
 from service.registry.jobs import request_cancel
@@ -72,9 +73,9 @@ def create_subject(
             s.add(Subject(id=subject_id, tenant_id=principal.tenant_id, name=name, preset=preset,
                           transcript=transcript))
             s.flush()
-            s.add(Artifact(id=artifact_id, tenant_id=principal.tenant_id, subject_id=subject_id, kind="upload-video",
-                           filename=f"{artifact_id}{ext}", content_type=content_type_for(ext), size=stored.size,
-                           sha256=stored.sha256, storage_key=skey, meta=info.to_json()))
+            s.add(stored_artifact(artifact_id, principal.tenant_id, stored, kind="upload-video",
+                                  filename=f"{artifact_id}{ext}", content_type=content_type_for(ext),
+                                  subject_id=subject_id, meta=info.to_json()))
             s.add(Recording(id=new_id("rec"), tenant_id=principal.tenant_id, subject_id=subject_id,
                             video_artifact_id=artifact_id, duration_s=info.duration_s, media=info.to_json()))
             s.add(job)
