@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -31,7 +30,8 @@ from psfa.audio.decode import load_audio, resample_audio
 from psfa.audio.espeak import Voice, synth_many
 from psfa.audio.features import LogMel
 from psfa.audio.phones import Phones
-from psfa.bench.machine import describe
+from psfa.bench.machine import describe, load_after
+from psfa.bench.report import write_results
 from psfa.data.corpus import Corpus
 from psfa.data.dtw import video_time_map, warp
 from psfa.data.features import corpus_features
@@ -50,14 +50,6 @@ def _median_time(fn, repeats: int) -> tuple[float, Any]:
         out = fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), out
-
-
-def _machine() -> dict:
-    try:
-        return describe()
-    except Exception:  # noqa: BLE001 - the description is informative only
-        return {"cores": os.cpu_count(), "python": platform.python_version(),
-                "load_average_1m": round(os.getloadavg()[0], 2)}
 
 
 def bench_synthesis(work: Path, quick: bool) -> dict:
@@ -224,7 +216,7 @@ def run(out_dir: Path, quick: bool) -> dict:
     """Run every measurement; write ``out_dir/corpus_audio.json``; return the results."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    result: dict = {"quick": quick, "machine": _machine()}
+    result: dict = {"quick": quick, "machine": describe()}
     with tempfile.TemporaryDirectory(prefix="psfa-bench-corpus-") as tmp:
         work = Path(tmp)
         result["synthesis"] = bench_synthesis(work, quick)
@@ -233,8 +225,8 @@ def run(out_dir: Path, quick: bool) -> dict:
         corpus_root = Path(result["synthesis"].pop("corpus"))
         result["pairing"] = bench_pairing(corpus_root, quick)
         result["domain_gap"] = bench_domain_gap(corpus_root, quick)
-    result["machine"]["load_average_1m_end"] = round(os.getloadavg()[0], 2)
-    (out_dir / "corpus_audio.json").write_text(json.dumps(result, indent=1))
+    result["machine_after"] = load_after()
+    write_results(out_dir / "corpus_audio.json", result)
     return result
 
 
