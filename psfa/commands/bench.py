@@ -63,6 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: comma-separated parameter-name prefixes kept at the base model's values "
                         "while fine-tuning, e.g. audio_encoder (schedule study)")
     q.add_argument("--lr", type=float, default=None, help="with --enroll: fine-tuning learning rate (schedule study)")
+    q.add_argument("--anneal-to", type=float, default=None, metavar="F",
+                   help="with --enroll: lr multiplier reached at the last planned step, linearly (schedule study)")
     q.add_argument("--closure", type=float, default=None, metavar="W",
                    help="with --enroll: weight of the bilabial closure term while fine-tuning (loss study)")
     q.add_argument("--lip-weight", type=float, default=None, metavar="W",
@@ -227,7 +229,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
-                                          ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor))
+                                          ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor),
+                                          ("anneal_to", args.anneal_to))
                       if v is not None)
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))

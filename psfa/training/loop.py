@@ -52,6 +52,13 @@ def lr_factor(config: TrainConfig, epoch: int) -> float:
     return max(config.lr_floor, config.decay ** max(0, epoch - config.decay_after))
 
 
+def anneal_factor(config: TrainConfig, step: int, total_steps: int) -> float:
+    """Linear from 1 at step 0 to ``config.anneal_to`` at the last of ``total_steps`` planned steps."""
+    if config.anneal_to == 1.0 or total_steps <= 1:
+        return 1.0
+    return 1.0 - (1.0 - config.anneal_to) * min(step, total_steps - 1) / (total_steps - 1)
+
+
 def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % (2 ** 32))
@@ -177,9 +184,10 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
     stopped_by = "schedule"
     epoch = start_epoch
     while not stop and epoch < config.epochs:
-        for group in optimizer.param_groups:
-            group["lr"] = config.lr * lr_factor(config, epoch)
+        epoch_lr = config.lr * lr_factor(config, epoch)
         for batch in sampler:
+            for group in optimizer.param_groups:
+                group["lr"] = epoch_lr * anneal_factor(config, step, total_steps)
             tic = time.perf_counter()
             parts = train_step(model, _batch_to(batch, dev), config, optimizer, lip_pairs)
             train_seconds += time.perf_counter() - tic

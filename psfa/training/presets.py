@@ -57,6 +57,9 @@ class TrainConfig:
     """Multiply the lr by ``decay`` per epoch after this epoch, down to ``lr_floor`` x lr."""
     decay: float = 0.9
     lr_floor: float = 0.1
+    anneal_to: float = 1.0
+    """The lr multiplier reached at the last planned step, linearly from 1 at the first (1: constant);
+    multiplies the per-epoch schedule. For step-budgeted fine-tunes (``max_steps``)."""
     batch_pairs: int = 8
     window: int = 20
     hop: int = 5

@@ -120,3 +120,24 @@ def test_frozen_parameters_keep_their_initial_values(synth_corpus, tmp_path):
     with pytest.raises(UserError, match="no parameter"):
         train(get_preset("tiny", max_steps=1, frozen=("audio_encodr",)), [synth_corpus], tmp_path / "x",
               init=base, threads=1)
+
+
+def test_an_annealed_fine_tune_steps_its_lr_down_to_the_end(synth_corpus, tmp_path, monkeypatch):
+    """``anneal_to`` takes the lr linearly from the preset's lr at the first planned step to that share
+    of it at the last; the default (1) keeps it constant."""
+    import psfa.training.loop as loop
+
+    seen: list[float] = []
+    real_step = loop.train_step
+
+    def recording_step(model, batch, config, optimizer, lip_pairs):
+        seen.append(optimizer.param_groups[0]["lr"])
+        return real_step(model, batch, config, optimizer, lip_pairs)
+
+    monkeypatch.setattr(loop, "train_step", recording_step)
+    cfg = get_preset("tiny", max_steps=5, epochs=5, anneal_to=0.2)
+    train(cfg, [synth_corpus], tmp_path / "a", threads=1)
+    assert seen == pytest.approx([cfg.lr * f for f in (1.0, 0.8, 0.6, 0.4, 0.2)])
+    seen.clear()
+    train(get_preset("tiny", max_steps=3, epochs=3), [synth_corpus], tmp_path / "b", threads=1)
+    assert seen == pytest.approx([get_preset("tiny").lr] * 3)
