@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from psfa.audio.alignment import align_phones, bilabial_segments
+from psfa.bench.config import bench_clips
 from psfa.bench.machine import cpu_model
 from psfa.bench.real import track_cached
 from psfa.export.animation import Animation
@@ -47,11 +48,10 @@ from psfa.topology import get_topology
 
 log = logging.getLogger(__name__)
 
-#: Clips of the shared data the real-clip figures use (the first two were looked at while choosing
-#: the solver's priors; the others are held out).
-DEFAULT_CLIPS = ("v_tedlieu_01", "v_andrewng_01", "v_aoc_01", "v_rdj_01", "v_swalwell_01", "v_katiehill_01",
-                 "v_mcguinness_01", "v_may_01")
-TUNING_CLIPS = ("v_tedlieu_01", "v_andrewng_01")
+#: Video stems of the shared data the real-clip figures use, and those looked at while choosing the
+#: solver's priors (psfa/bench/data/clips.json; the others are held out).
+DEFAULT_CLIPS = tuple(Path(c).stem for c in bench_clips("arkit")["clips"])
+TUNING_CLIPS = tuple(Path(c).stem for c in bench_clips("arkit")["tuning"])
 
 
 @dataclass(frozen=True)

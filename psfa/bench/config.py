@@ -7,7 +7,9 @@ development machine); ``quick`` is the CI size (under 5 minutes); ``tiny`` only 
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 from psfa.errors import UserError
 
@@ -164,3 +166,12 @@ def check_variants(names) -> tuple[str, ...]:
     if not out:
         raise UserError("no variants given")
     return out
+
+
+#: Which shared-data videos the ARKit and tracking benchmarks measure on (not in code: data).
+CLIPS = Path(__file__).with_name("data") / "clips.json"
+
+
+def bench_clips(section: str) -> dict:
+    """The ``section`` (``arkit``, ``tracking``) of psfa/bench/data/clips.json: file names under videos/."""
+    return json.loads(CLIPS.read_text())[section]

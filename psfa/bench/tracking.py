@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from psfa.bench.config import bench_clips
 from psfa.bench.machine import describe
 from psfa.topology import get_topology
 from psfa.tracking import TrackConfig, track
@@ -205,21 +206,22 @@ def run(out_dir: Path, quick: bool = False) -> dict:
         if data is None:
             log.warning("../shared/data not found: real-clip benchmarks skipped")
         else:
-            v = data / "videos"
+            v, c = data / "videos", bench_clips("tracking")
             end = 10.0 if quick else 20.0
+            small, big = v / c["speed_256px"], v / c["speed_1080p"]
             speed = [
-                measure_speed(v / "v_tedlieu_01.mp4", repeats, min_seconds=1.0, end_s=end),
-                measure_speed(v / "v_aoc_01.mp4", repeats, min_seconds=1.0),
-                measure_speed(v / "v_latentsync_man_01.mp4", repeats, min_seconds=1.0, end_s=end),
+                measure_speed(small, repeats, min_seconds=1.0, end_s=end),
+                measure_speed(v / c["speed_portrait"], repeats, min_seconds=1.0),
+                measure_speed(big, repeats, min_seconds=1.0, end_s=end),
             ]
             if not quick:
-                speed.append({**measure_speed(v / "v_tedlieu_01.mp4", repeats, min_seconds=1.0, end_s=end,
+                speed.append({**measure_speed(small, repeats, min_seconds=1.0, end_s=end,
                                               face_check_interval_s=0.0), "variant": "max_num_faces=2 every frame"})
-                speed.append({**measure_speed(v / "v_latentsync_man_01.mp4", repeats, min_seconds=1.0, end_s=end,
+                speed.append({**measure_speed(big, repeats, min_seconds=1.0, end_s=end,
                                               max_long_side=960), "variant": "downscaled to 960 px"})
             result["speed"] = speed
-            result["smoothing"] = smoothing_tradeoff(v / "v_tedlieu_01.mp4", 30.0 if quick else 60.0)
-            clips = ["v_tedlieu_01.mp4", "v_rdj_02.mp4", "v_may_01.mp4", "v_swalwell_01.mp4", "v_aoc_01.mp4"]
+            result["smoothing"] = smoothing_tradeoff(v / c["smoothing"], 30.0 if quick else 60.0)
+            clips = c["lip_sync"]
             result["lip_sync"] = lip_sync_table([v / c for c in (clips[:2] if quick else clips)], 60.0)
     (out_dir / "tracking.json").write_text(json.dumps(result, indent=1))
     return result
