@@ -65,7 +65,9 @@ class Settings(BaseSettings):
     base_model_dir: Path | None = None
     """Checkpoint folder of the base model; default the one shipped inside the package."""
     aux_corpora: list[Path] = Field(default_factory=list)
-    """Auxiliary corpora (folders) the enroll job trains with, besides the synthetic one."""
+    """Auxiliary corpora (folders) the enroll job replays beside the subject, instead of its small
+    synthetic one (empty: the synthetic one). Real clips here scored worse than the synthetic replay
+    (docs/benchmarks/quality-enroll-replay)."""
 
     # Service and workers (service/, worker/) -------------------------------------------------------
     session_max_age_s: int = Field(default=12 * 3600, ge=60)
