@@ -182,8 +182,9 @@ def _presets() -> dict[str, TrainConfig]:
         # step budget is the plan and the time cap only a safety net (docs/method.md, "Enrollment budget");
         # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss);
         # 100 steps scored as well as 300 on other sessions, at a third of the time (quality-enroll-steps);
-        # half the fine-tune's mean-pose shift taken back: 0.879 -> 0.80 static ratio (quality-enroll-anchor)
-        "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=2e-4, decay_after=1000,
+        # half the fine-tune's mean-pose shift taken back: 0.879 -> 0.80 static ratio (quality-enroll-anchor);
+        # lr 8e-4, not 2e-4: 0.800 -> 0.763 static ratio, false closures 0.12 -> 0.09 (quality-enroll-lr)
+        "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=8e-4, decay_after=1000,
                             batch_pairs=8, max_steps=100, max_seconds=900.0, corpus_repeats=(3,),
                             motion=ENROLL_MOTION, pose_anchor=0.5),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
