@@ -206,12 +206,12 @@ def run(out_dir: Path, quick: bool = False) -> dict:
         if data is None:
             log.warning("../shared/data not found: real-clip benchmarks skipped")
         else:
-            v, c = data / "videos", bench_clips("tracking")
+            v, names = data / "videos", bench_clips("tracking")
             end = 10.0 if quick else 20.0
-            small, big = v / c["speed_256px"], v / c["speed_1080p"]
+            small, big = v / names["speed_256px"], v / names["speed_1080p"]
             speed = [
                 measure_speed(small, repeats, min_seconds=1.0, end_s=end),
-                measure_speed(v / c["speed_portrait"], repeats, min_seconds=1.0),
+                measure_speed(v / names["speed_portrait"], repeats, min_seconds=1.0),
                 measure_speed(big, repeats, min_seconds=1.0, end_s=end),
             ]
             if not quick:
@@ -220,8 +220,8 @@ def run(out_dir: Path, quick: bool = False) -> dict:
                 speed.append({**measure_speed(big, repeats, min_seconds=1.0, end_s=end,
                                               max_long_side=960), "variant": "downscaled to 960 px"})
             result["speed"] = speed
-            result["smoothing"] = smoothing_tradeoff(v / c["smoothing"], 30.0 if quick else 60.0)
-            clips = c["lip_sync"]
+            result["smoothing"] = smoothing_tradeoff(v / names["smoothing"], 30.0 if quick else 60.0)
+            clips = names["lip_sync"]
             result["lip_sync"] = lip_sync_table([v / c for c in (clips[:2] if quick else clips)], 60.0)
     (out_dir / "tracking.json").write_text(json.dumps(result, indent=1))
     return result
