@@ -27,6 +27,7 @@ figures to the last digit).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -430,7 +431,10 @@ def _label_by_schedule(part: dict) -> dict:
 
 
 def _short(value) -> str:
-    """An override's value for a label: lists and tuples joined by commas, numbers as they are."""
+    """An override's value for a label: lists and tuples joined by commas, a config (``augment``) as
+    ``on``, numbers as they are."""
+    if isinstance(value, dict) or dataclasses.is_dataclass(value):
+        return "on"
     if isinstance(value, (list, tuple)):
         return ",".join(map(str, value))
     return str(value)

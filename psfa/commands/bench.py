@@ -72,6 +72,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--pose-anchor", type=float, default=None, metavar="SHARE",
                    help="with --enroll: share of the fine-tune's mean-pose shift taken back (0 = none; the "
                         "fast preset's default 0.5)")
+    q.add_argument("--augment", action="store_true",
+                   help="with --enroll: augment the fine-tune's audio as the base preset does (noise, reverb, band "
+                        "limits, codec, gain; schedule study)")
     q.add_argument("--transcript-closures", action="store_true",
                    help="with --enroll: animate the validation clips with their transcript (lips closed on the "
                         "aligned /p b m/), as a caller who sends the transcript gets")
@@ -189,6 +192,7 @@ def _motion_override(args: argparse.Namespace):
 def run_enroll_quality(args: argparse.Namespace) -> int:
     import time
 
+    from psfa.audio.augment import AugmentConfig
     from psfa.bench.enroll_protocol import EnrollProtocolConfig, enroll_markdown, load_protocol, run_enroll_protocol
     from psfa.bench.machine import describe
     from psfa.bench.report import write_markdown, write_results
@@ -230,7 +234,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
                                           ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor),
-                                          ("anneal_to", args.anneal_to))
+                                          ("anneal_to", args.anneal_to),
+                                          ("augment", AugmentConfig() if args.augment else None))
                       if v is not None)
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))

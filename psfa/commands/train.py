@@ -1,9 +1,7 @@
 """``psfa train --preset P --corpus DIR [--subject REC] -o CKPT``: train or fine-tune the method.
 
-The base model shipped in ``psfa/assets/base`` is built with::
-
-    psfa corpus synth -o CORPUS --subjects 8 --sentences 12
-    psfa train --preset base --corpus CORPUS -o psfa/assets/base
+The base model shipped in ``psfa/assets/base`` is built with the commands in its ``meta.json``
+(``build_command``) and docs/method.md ("The base model").
 """
 
 from __future__ import annotations
@@ -11,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from psfa.errors import UserError
@@ -35,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="override the preset's step cap")
     p.add_argument("--max-seconds", type=float, default=None, help="override the preset's time cap")
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--lip-weight", type=float, default=None, metavar="W",
+                   help="override the preset's lip-loss weight (paper 1; the enroll preset uses 25)")
+    p.add_argument("--closure-weight", type=float, default=None, metavar="W",
+                   help="override the preset's closure-loss weight (paper 0; the enroll preset uses 5)")
     p.add_argument("--featurizer", default=None,
                    help="audio features, e.g. logmel+phones (default the preset's; fine-tuning keeps the init's)")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
@@ -63,6 +66,12 @@ def run(args: argparse.Namespace) -> int:
         if len(args.repeat) > len(args.corpus) + len(args.subject) or min(args.repeat) < 1:
             raise UserError("--repeat takes one count of 1 or more per corpus (--subject ones first, then --corpus)")
         overrides["corpus_repeats"] = tuple(args.repeat)
+    motion = {k: v for k, v in (("lip_weight", args.lip_weight), ("closure_weight", args.closure_weight))
+              if v is not None}
+    if any(v < 0 for v in motion.values()):
+        raise UserError("--lip-weight and --closure-weight take a weight of 0 or more")
+    if motion:
+        overrides["motion"] = replace(get_preset(args.preset).motion, **motion)
     config = get_preset(args.preset, **overrides)
     corpora = []
     try:

@@ -124,3 +124,6 @@ def test_schedule_runs_of_one_base_merge_under_their_overrides():
     merged = merge_results([plain, short])
     assert list(merged["bases"]) == ["shipped", "shipped max_steps=100 frozen=audio_encoder"]
     assert set(merged["persons"][1]["bases"]) == set(merged["bases"]) == set(merged["by_base"])
+    augmented = _fake_run("shipped")  # a config-valued override (--augment) is labelled by its name only
+    augmented["config"] = {"overrides": [["augment", {"variants": 4, "snr_db": [0.0, 5.0]}]]}
+    assert list(merge_results([plain, augmented])["bases"]) == ["shipped", "shipped augment=on"]

@@ -87,3 +87,18 @@ def test_train_repeat_counts_per_corpus(tmp_path, capsys):
     assert main(["train", "--preset", "tiny", "--corpus", str(corpus.root), "--repeat", "2", "--max-steps", "1",
                  "--threads", "1", "-o", str(ck)]) == 0
     assert json.loads((ck / "config.json").read_text())["train"]["corpus_repeats"] == [2]
+
+
+def test_train_loss_weight_overrides(tmp_path, capsys):
+    from psfa.data.synth import make_corpus
+
+    corpus = make_corpus(tmp_path / "corpus", subjects=2, sentences=2, seed=4)
+    ck = tmp_path / "ck"
+    assert main(["train", "--preset", "tiny", "--corpus", str(corpus.root), "--lip-weight", "-1", "-o", str(ck)]) == 2
+    assert "take a weight of 0 or more" in capsys.readouterr().err
+    assert not ck.exists()
+    assert main(["train", "--preset", "tiny", "--corpus", str(corpus.root), "--lip-weight", "25",
+                 "--closure-weight", "5", "--max-steps", "1", "--threads", "1", "-o", str(ck)]) == 0
+    motion = json.loads((ck / "config.json").read_text())["train"]["motion"]
+    assert motion["lip_weight"] == 25.0 and motion["closure_weight"] == 5.0
+    assert motion["motion_weight"] == 5.0  # the preset's other weights stay
