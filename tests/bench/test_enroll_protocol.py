@@ -127,3 +127,6 @@ def test_schedule_runs_of_one_base_merge_under_their_overrides():
     augmented = _fake_run("shipped")  # a config-valued override (--augment) is labelled by its name only
     augmented["config"] = {"overrides": [["augment", {"variants": 4, "snr_db": [0.0, 5.0]}]]}
     assert list(merge_results([plain, augmented])["bases"]) == ["shipped", "shipped augment=on"]
+    weights = _fake_run("shipped")  # the motion-loss weights by their two figures
+    weights["config"] = {"overrides": [["motion", {"motion_weight": 5.0, "lip_weight": 25.0, "closure_weight": 0.0}]]}
+    assert list(merge_results([plain, weights])["bases"]) == ["shipped", "shipped motion=lip25+closure0"]
