@@ -27,7 +27,6 @@ figures to the last digit).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import time
@@ -433,8 +432,6 @@ def _label_by_schedule(part: dict) -> dict:
 def _short(value) -> str:
     """An override's value for a label: lists and tuples joined by commas, the motion-loss weights as
     ``lip25+closure5``, another config (``augment``) as ``on``, numbers as they are."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        value = dataclasses.asdict(value)
     if isinstance(value, dict):
         if "lip_weight" in value and "closure_weight" in value:
             return f"lip{value['lip_weight']:g}+closure{value['closure_weight']:g}"

@@ -181,12 +181,9 @@ def _default_work(size: str) -> Path:
 
 def _motion_override(args: argparse.Namespace):
     """The enroll preset's motion-loss weights with --closure / --lip-weight applied (None: unchanged)."""
-    from dataclasses import replace
+    from psfa.training.presets import get_preset, with_loss_weights
 
-    from psfa.training.presets import get_preset
-
-    changes = {k: v for k, v in (("closure_weight", args.closure), ("lip_weight", args.lip_weight)) if v is not None}
-    return replace(get_preset("fast").motion, **changes) if changes else None
+    return with_loss_weights(get_preset("fast").motion, args.lip_weight, args.closure)
 
 
 def run_enroll_quality(args: argparse.Namespace) -> int:

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from psfa.data.corpus import Corpus, CorpusError
     from psfa.pipeline import default_base_model
     from psfa.training.loop import train
-    from psfa.training.presets import get_preset
+    from psfa.training.presets import get_preset, with_loss_weights
 
     if args.featurizer:
         from psfa.audio.features import get_featurizer
@@ -66,13 +66,11 @@ def run(args: argparse.Namespace) -> int:
         if len(args.repeat) > len(args.corpus) + len(args.subject) or min(args.repeat) < 1:
             raise UserError("--repeat takes one count of 1 or more per corpus (--subject ones first, then --corpus)")
         overrides["corpus_repeats"] = tuple(args.repeat)
-    motion = {k: v for k, v in (("lip_weight", args.lip_weight), ("closure_weight", args.closure_weight))
-              if v is not None}
-    if any(v < 0 for v in motion.values()):
+    if any(w is not None and w < 0 for w in (args.lip_weight, args.closure_weight)):
         raise UserError("--lip-weight and --closure-weight take a weight of 0 or more")
-    if motion:
-        overrides["motion"] = replace(get_preset(args.preset).motion, **motion)
     config = get_preset(args.preset, **overrides)
+    motion = with_loss_weights(config.motion, args.lip_weight, args.closure_weight)
+    config = replace(config, motion=motion) if motion is not None else config
     corpora = []
     try:
         corpora = [Corpus(c) for c in args.corpus]

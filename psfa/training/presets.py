@@ -121,6 +121,13 @@ BASE_FEATURE_DIM = 40 + 96
 ENROLL_MOTION = MotionLossConfig(lip_weight=25.0, closure_weight=5.0)
 
 
+def with_loss_weights(motion: MotionLossConfig, lip_weight: float | None = None,
+                      closure_weight: float | None = None) -> MotionLossConfig | None:
+    """``motion`` with the lip and closure weights given (the CLI's overrides); None when neither is."""
+    changes = {k: v for k, v in (("lip_weight", lip_weight), ("closure_weight", closure_weight)) if v is not None}
+    return replace(motion, **changes) if changes else None
+
+
 def _base_model() -> ModelConfig:
     """The base / fast network: the paper's, with a 256-wide transformer feed-forward (3.5x faster)."""
     return ModelConfig(audio=AudioEncoderConfig(d_ff=256, feature_dim=BASE_FEATURE_DIM))
