@@ -36,6 +36,7 @@ from psfa.topology import get_topology
 from psfa.tracking import track
 from psfa.tracking.asr import transcribe
 from psfa.tracking.recording import Recording
+from psfa.training.blend import blend_weights
 from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta, write_model_state
 from psfa.training.loop import train
 from psfa.training.presets import get_preset
@@ -139,12 +140,17 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     style_report = _stage(progress, "style", 0.95, 1.0)
     style_report("style", 0.0)
     anchor = None
-    if init is not None and config.pose_anchor > 0:
-        enrolled = load_checkpoint(out)
-        anchor = pose_anchor(load_checkpoint(init), enrolled, subject_corpus, subject_id, rec.audio, config.pose_anchor)
-        enrolled.model.decomposition.decoder.set_offset(anchor)
+    if init is not None and (config.pose_anchor > 0 or config.weight_share < 1):
+        base, enrolled = load_checkpoint(init), load_checkpoint(out)
+        if config.weight_share < 1:
+            blend_weights(base.model, enrolled.model, config.weight_share)
+        if config.pose_anchor > 0:
+            anchor = pose_anchor(base, enrolled, subject_corpus, subject_id, rec.audio, config.pose_anchor)
+            enrolled.model.decomposition.decoder.set_offset(anchor)
         write_model_state(out, enrolled.model)
     code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
+    if config.weight_share < 1:
+        metrics["weight_share"] = config.weight_share
     if anchor is not None:  # what enroll took back, per vertex (mm)
         size = np.linalg.norm(anchor, axis=-1)
         metrics["pose_anchor"] = {"share": config.pose_anchor, "mean_mm": round(float(size.mean()), 4),

@@ -152,7 +152,7 @@ def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
 
 #: the enroll job's metrics the protocol keeps per person
 _ENROLL_INFO = ("steps", "steps_planned", "train_seconds", "windows_per_second", "subject_seconds", "budget_met",
-                "av_offset", "pose_anchor")
+                "av_offset", "pose_anchor", "weight_share")
 
 
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
@@ -415,6 +415,8 @@ def _comparison(results: dict) -> list[str]:
 def _label_by_schedule(part: dict) -> dict:
     """``part`` with each base named after the run's schedule overrides too (``shipped max_steps=100``),
     so runs of one base with different schedules can be merged side by side."""
+    if part.get("merged") or any(str(n).startswith("merged from ") for n in part.get("notes", [])):
+        return part  # an earlier merge (flagged, or by its note before the flag): labelled already
     config = part.get("config") or {}
     overrides = config.get("overrides") or []
     words = [f"{k}={_short(v)}" for k, v in overrides]
@@ -441,14 +443,30 @@ def _short(value) -> str:
     return str(value)
 
 
-def merge_results(parts: list[dict]) -> dict:
+def _keep_bases(part: dict, keep: set[str]) -> dict:
+    """``part`` (labelled) with only the bases named in ``keep``; their files go with them."""
+    persons = [dict(p, bases={b: v for b, v in p["bases"].items() if b in keep},
+                    files=p.get("files", {}) if set(p["bases"]) <= keep else {}) for p in part["persons"]]
+    return dict(part, bases={b: v for b, v in part["bases"].items() if b in keep},
+                by_base={b: v for b, v in part["by_base"].items() if b in keep}, persons=persons)
+
+
+def merge_results(parts: list[dict], keep: list[str] | None = None) -> dict:
     """One results dict from runs of the same persons on different bases (e.g. one process per base,
-    side by side on one machine). Persons must match; bases must not repeat."""
-    out = {k: v for k, v in parts[0].items() if k not in ("bases", "by_base", "persons")}
+    side by side on one machine). Persons must match; bases must not repeat. ``keep``: only these
+    (labelled) bases, e.g. the reference base of a committed run merged beside new ones."""
+    labelled = list(map(_label_by_schedule, parts))
+    if keep:
+        labelled = [_keep_bases(p, set(keep)) for p in labelled]
+        missing = set(keep) - {b for p in labelled for b in p["bases"]}
+        if missing:
+            raise UserError(f"no run to merge has the base(s) {', '.join(sorted(missing))}")
+        labelled = [p for p in labelled if p["bases"]]
+    out = {k: v for k, v in labelled[0].items() if k not in ("bases", "by_base", "persons")}
     out.update({"bases": {}, "by_base": {}, "persons": [dict(p, bases={}, files=dict(p.get("files", {})))
-                                                      for p in parts[0]["persons"]]})
-    names = [p["subject"] for p in parts[0]["persons"]]
-    for part in map(_label_by_schedule, parts):
+                                                      for p in labelled[0]["persons"]]})
+    names = [p["subject"] for p in labelled[0]["persons"]]
+    for part in labelled:
         if [p["subject"] for p in part["persons"]] != names:
             raise UserError("the runs to merge do not cover the same persons in the same order")
         clash = set(part["bases"]) & set(out["bases"])
@@ -463,7 +481,8 @@ def merge_results(parts: list[dict]) -> dict:
         if "closure_gap_mm" not in means:
             means["closure_gap_mm"] = _finite_mean([p["bases"][bname]["closure"].get("gap_error_mm")
                                                     for p in out["persons"]])
-    out["seconds"] = max(p.get("seconds", 0.0) for p in parts)
-    out["notes"] = list(dict.fromkeys(n for p in parts for n in p.get("notes", [])))
-    out["machine"] = parts[0]["machine"]
+    out["seconds"] = max(p.get("seconds", 0.0) for p in labelled)
+    out["notes"] = list(dict.fromkeys(n for p in labelled for n in p.get("notes", [])))
+    out["machine"] = labelled[0]["machine"]
+    out["merged"] = True
     return out

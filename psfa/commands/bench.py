@@ -55,6 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--threads", type=int, default=None, help="with --enroll: torch threads while fine-tuning")
     q.add_argument("--merge", nargs="+", type=Path, default=[], metavar="DIR",
                    help="with --enroll: combine the results.json of runs on other bases (same persons) into --out")
+    q.add_argument("--keep-base", action="append", default=[], metavar="NAME",
+                   help="with --merge: keep only this base (as the merged report names it; repeatable), e.g. "
+                        "the reference base of a committed run")
     q.add_argument("--reuse-enrolled", action="store_true",
                    help="with --enroll: rescore the models an earlier run enrolled in --work (no training)")
     q.add_argument("--subject-repeat", type=int, default=None, metavar="N",
@@ -72,6 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--pose-anchor", type=float, default=None, metavar="SHARE",
                    help="with --enroll: share of the fine-tune's mean-pose shift taken back (0 = none; the "
                         "fast preset's default 0.5)")
+    q.add_argument("--weight-share", type=float, default=None, metavar="SHARE",
+                   help="with --enroll: share of the fine-tune's weight change kept (1 = all, the fast preset's "
+                        "default; 0.5 = halfway back to the base model: a WiSE-FT blend)")
     q.add_argument("--augment", action="store_true",
                    help="with --enroll: augment the fine-tune's audio as the base preset does (noise, reverb, band "
                         "limits, codec, gain; schedule study)")
@@ -205,7 +211,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
             parts = [json.loads((Path(d) / "results.json").read_text()) for d in args.merge]
         except (OSError, ValueError) as exc:
             raise UserError(f"cannot read a results.json to merge: {exc}") from exc
-        res = merge_results(parts)
+        res = merge_results(parts, args.keep_base)
         res["notes"].append("merged from " + ", ".join(str(d) for d in args.merge) + " (one run each)")
         write_results(out / "results.json", res)
         write_markdown(out / "report.md", enroll_markdown(res))
@@ -228,9 +234,12 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     repeat = (args.subject_repeat,) if args.subject_repeat else None
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
+    if args.weight_share is not None and not 0.0 <= args.weight_share <= 1.0:
+        raise UserError(f"--weight-share takes a share within 0..1, got {args.weight_share}")
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
                                           ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor),
+                                          ("weight_share", args.weight_share),
                                           ("anneal_to", args.anneal_to),
                                           ("augment", AugmentConfig() if args.augment else None))
                       if v is not None)

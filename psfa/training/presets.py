@@ -79,6 +79,10 @@ class TrainConfig:
     """Fine-tuning presets: the share of the fine-tune's shift of the mean pose that enroll takes back
     towards the base model's (0: none, 1: the base's mean pose with the fine-tune's motion); see
     ``psfa.pipeline.pose_anchor`` and docs/benchmarks/quality-enroll-anchor."""
+    weight_share: float = 1.0
+    """Fine-tuning presets: the share of the fine-tune's change of every weight that enroll keeps (1:
+    the fine-tuned weights; 0.5: halfway back to the base model's), a weight-space blend of base and
+    fine-tune in the manner of WiSE-FT (Wortsman et al., CVPR 2022); see ``psfa.training.blend``."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""

@@ -115,6 +115,31 @@ def test_runs_on_two_bases_merge_into_one_comparison(tmp_path, capsys):
     assert main(["bench", "quality", "--enroll", "--merge", str(tmp_path / "nothing"), "--out", str(out)]) == 2
 
 
+def test_merge_keeps_only_the_named_bases_of_earlier_runs(tmp_path):
+    """A committed run's reference base merges beside a new run without its other bases."""
+    from psfa.bench.enroll_protocol import merge_results
+    from psfa.cli import main
+    from psfa.errors import UserError
+
+    short = _fake_run("shipped")
+    short["config"] = {"overrides": [["max_steps", 100]]}
+    committed = merge_results([short, _fake_run("old-idea")])
+    assert list(committed["bases"]) == ["shipped max_steps=100", "old-idea"]
+    merged = merge_results([committed, _fake_run("new")], keep=["shipped max_steps=100", "new"])
+    assert list(merged["bases"]) == list(merged["by_base"]) == ["shipped max_steps=100", "new"]  # not relabelled
+    assert all(set(p["bases"]) == {"shipped max_steps=100", "new"} for p in merged["persons"])
+    assert not any("old-idea" in f for p in merged["persons"] for f in p["files"])
+    with pytest.raises(UserError, match="old-idea"):  # a name no run has is an error, not an empty report
+        merge_results([_fake_run("shipped"), _fake_run("new")], keep=["shipped", "old-idea"])
+    for name, run in (("committed", committed), ("new", _fake_run("new"))):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps(run))
+    out = tmp_path / "both"
+    assert main(["bench", "quality", "--enroll", "--merge", str(tmp_path / "committed"), str(tmp_path / "new"),
+                 "--keep-base", "shipped max_steps=100", "--keep-base", "new", "--out", str(out)]) == 0
+    assert list(json.loads((out / "results.json").read_text())["bases"]) == ["shipped max_steps=100", "new"]
+
+
 def test_schedule_runs_of_one_base_merge_under_their_overrides():
     """Runs of the same base with different step budgets are told apart by their overrides."""
     from psfa.bench.enroll_protocol import merge_results

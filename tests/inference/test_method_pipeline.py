@@ -69,3 +69,48 @@ def test_enroll_takes_back_a_share_of_the_mean_pose_shift(recording, tmp_path):
     np.testing.assert_allclose(means[0] - means[1], offset, atol=2e-4)
     assert float(np.linalg.norm(offset, axis=-1).mean()) == pytest.approx(anchor["mean_mm"], abs=1e-3)
     assert torch.count_nonzero(load_checkpoint(base).model.decomposition.decoder.get_buffer("offset")) == 0
+
+
+def test_enroll_keeps_a_share_of_the_fine_tunes_weight_change(recording, tmp_path):
+    """``weight_share`` 0.5: every weight of the enrolled model lies halfway between the base's and the
+    full fine-tune's (the same deterministic fine-tune run twice), and the job's metrics say so."""
+    from psfa.pipeline import enroll
+    from psfa.training.checkpoint import load_checkpoint
+
+    base = enroll(recording, tmp_path / "base", preset="tiny", threads=1).checkpoint_dir
+    tune = {"init": "base", "max_steps": 8, "lr": 3e-2}
+    full = enroll(recording, tmp_path / "full", preset="tiny", base_model=base, threads=1, correct_av_offset=False,
+                  overrides=tune)
+    half = enroll(recording, tmp_path / "half", preset="tiny", base_model=base, threads=1, correct_av_offset=False,
+                  overrides={**tune, "weight_share": 0.5})
+    assert half.metrics["weight_share"] == 0.5 and "weight_share" not in full.metrics
+    states = [load_checkpoint(p).model.state_dict() for p in (base, full.checkpoint_dir, half.checkpoint_dir)]
+    moved = 0
+    for name, start in states[0].items():
+        if start.is_floating_point():
+            np.testing.assert_allclose(states[2][name].numpy(), (start + 0.5 * (states[1][name] - start)).numpy(),
+                                       atol=1e-6, err_msg=name)
+            moved += int(not np.allclose(states[1][name].numpy(), start.numpy()))
+    assert moved > 10  # the fine-tune changed the weights, so the blend is not trivially the base
+    assert half.style_code != pytest.approx(full.style_code)  # the style code comes from the blended model
+
+
+def test_blend_weights_checks_its_share_and_the_architecture():
+    from psfa.models.joint import build_model
+    from psfa.topology import get_topology
+    from psfa.training.blend import blend_weights
+    from psfa.training.presets import get_preset
+
+    topo = get_topology("mediapipe468")
+    make = lambda cfg: build_model(cfg, topo.template, topo.triangles)  # noqa: E731
+    tiny = get_preset("tiny").model
+    a, b = make(tiny), make(tiny)
+    with pytest.raises(ValueError, match="0..1"):
+        blend_weights(a, b, 1.5)
+    with pytest.raises(ValueError, match="architecture"):
+        blend_weights(a, make(get_preset("fast").model), 0.5)
+    before = {k: v.clone() for k, v in b.state_dict().items()}
+    blend_weights(a, b, 1.0)
+    assert all((before[k] == v).all() for k, v in b.state_dict().items())
+    blend_weights(a, b, 0.0)
+    assert all((a.state_dict()[k] == v).all() for k, v in b.state_dict().items())

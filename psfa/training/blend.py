@@ -1,0 +1,34 @@
+"""Weight-space blend of a fine-tuned model with the base model it started from.
+
+Fine-tuning on one recording session fits that session (its mean pose, its lighting, the speaker's
+mood that day) as well as the person. Keeping only a share of each weight's change, the way WiSE-FT
+(Wortsman et al., "Robust fine-tuning of zero-shot models", CVPR 2022) interpolates a fine-tuned model
+with its zero-shot start, trades fit to the enrollment session for robustness on other sessions at no
+cost at inference time (one network, as before).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from psfa.models.joint import JointModel
+
+
+def blend_weights(base: JointModel, tuned: JointModel, share: float) -> None:
+    """Set ``tuned``'s floating-point tensors to ``base + share * (tuned - base)`` in place.
+
+    Both models must have one architecture (a fine-tune keeps its base's). ``share`` 1 leaves ``tuned``
+    as it is; 0 gives back the base's weights. Integer buffers (counters) are left alone.
+    """
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"weight share must be within 0..1, got {share}")
+    if share == 1.0:
+        return
+    start = base.state_dict()
+    state = tuned.state_dict()
+    if start.keys() != state.keys() or any(start[k].shape != v.shape for k, v in state.items()):
+        raise ValueError("the fine-tuned model and its base differ in architecture")
+    with torch.no_grad():
+        for name, value in state.items():
+            if value.is_floating_point():
+                value.copy_(start[name].to(value.device) + share * (value - start[name].to(value.device)))
