@@ -3,8 +3,9 @@
 Fine-tuning on one recording session fits that session (its mean pose, its lighting, the speaker's
 mood that day) as well as the person. Keeping only a share of each weight's change, the way WiSE-FT
 (Wortsman et al., "Robust fine-tuning of zero-shot models", CVPR 2022) interpolates a fine-tuned model
-with its zero-shot start, trades fit to the enrollment session for robustness on other sessions at no
-cost at inference time (one network, as before).
+with its zero-shot start, is meant to trade fit to the enrollment session for robustness on other
+sessions at no cost at inference time (one network, as before). Measured through the enroll protocol it
+mostly shrinks the motion (docs/benchmarks/quality-enroll-weight-share), so ``fast`` keeps share 1.
 """
 
 from __future__ import annotations

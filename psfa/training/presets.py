@@ -82,7 +82,8 @@ class TrainConfig:
     weight_share: float = 1.0
     """Fine-tuning presets: the share of the fine-tune's change of every weight that enroll keeps (1:
     the fine-tuned weights; 0.5: halfway back to the base model's), a weight-space blend of base and
-    fine-tune in the manner of WiSE-FT (Wortsman et al., CVPR 2022); see ``psfa.training.blend``."""
+    fine-tune in the manner of WiSE-FT (Wortsman et al., CVPR 2022); see ``psfa.training.blend`` and
+    docs/benchmarks/quality-enroll-weight-share (0.75: a lower static ratio by a smaller motion)."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""
