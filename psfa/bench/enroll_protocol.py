@@ -415,8 +415,8 @@ def _comparison(results: dict) -> list[str]:
 def _label_by_schedule(part: dict) -> dict:
     """``part`` with each base named after the run's schedule overrides too (``shipped max_steps=100``),
     so runs of one base with different schedules can be merged side by side."""
-    if part.get("merged") or any(str(n).startswith("merged from ") for n in part.get("notes", [])):
-        return part  # an earlier merge (flagged, or by its note before the flag): labelled already
+    if any(str(n).startswith("merged from ") for n in part.get("notes", [])):
+        return part  # a merge written before merges dropped their first run's config: labelled already
     config = part.get("config") or {}
     overrides = config.get("overrides") or []
     words = [f"{k}={_short(v)}" for k, v in overrides]
@@ -462,7 +462,8 @@ def merge_results(parts: list[dict], keep: list[str] | None = None) -> dict:
         if missing:
             raise UserError(f"no run to merge has the base(s) {', '.join(sorted(missing))}")
         labelled = [p for p in labelled if p["bases"]]
-    out = {k: v for k, v in labelled[0].items() if k not in ("bases", "by_base", "persons")}
+    # the labels carry each run's overrides; one run's config would relabel the merge if merged again
+    out = {k: v for k, v in labelled[0].items() if k not in ("bases", "by_base", "persons", "config")}
     out.update({"bases": {}, "by_base": {}, "persons": [dict(p, bases={}, files=dict(p.get("files", {})))
                                                       for p in labelled[0]["persons"]]})
     names = [p["subject"] for p in labelled[0]["persons"]]
@@ -484,5 +485,4 @@ def merge_results(parts: list[dict], keep: list[str] | None = None) -> dict:
     out["seconds"] = max(p.get("seconds", 0.0) for p in labelled)
     out["notes"] = list(dict.fromkeys(n for p in labelled for n in p.get("notes", [])))
     out["machine"] = labelled[0]["machine"]
-    out["merged"] = True
     return out

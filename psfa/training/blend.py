@@ -32,4 +32,5 @@ def blend_weights(base: JointModel, tuned: JointModel, share: float) -> None:
     with torch.no_grad():
         for name, value in state.items():
             if value.is_floating_point():
-                value.copy_(start[name].to(value.device) + share * (value - start[name].to(value.device)))
+                origin = start[name].to(value.device)
+                value.copy_(origin + share * (value - origin))
