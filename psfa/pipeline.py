@@ -245,7 +245,7 @@ def pose_anchor(base, enrolled, corpus: Corpus, subject: str, audio: np.ndarray,
     for ck in (base, enrolled):
         feat = get_featurizer(ck.featurizer)
         code = _style_of(ck, corpus, subject)
-        windows, _ = audio_to_windows(np.asarray(audio, np.float32), feat)
+        windows, _ = audio_to_windows(np.asarray(audio, np.float32), feat, width=ck.model.config.audio.window)
         pred = generate(ck.model, windows, code if code.size else None, feat.silence, precision="fp32")
         means.append(pred.mean(axis=0))
     return (float(share) * (means[0] - means[1])).astype(np.float32)
@@ -262,7 +262,8 @@ def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -
     errs_l, errs_f = [], []
     for info in infos[:4]:
         clip = corpus.load(info.id)
-        win = audio_windows(corpus_features(corpus, info.id, feat), clip.num_frames, feat.silence)
+        win = audio_windows(corpus_features(corpus, info.id, feat), clip.num_frames, feat.silence,
+                            width=model.config.audio.window)
         pred = generate(model, win, code if code.size else None, feat.silence)
         d = np.linalg.norm(pred - clip.displacements, axis=-1)
         errs_l.append(d[:, lips].mean())
@@ -301,7 +302,7 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
     audio = np.asarray(audio, np.float32).reshape(-1)
     if audio.size < 16000 // 25:
         raise InputMediaError("the audio is shorter than one video frame (40 ms)", code="too-short")
-    windows, _ = audio_to_windows(audio, feat, transcript)
+    windows, _ = audio_to_windows(audio, feat, transcript, width=ck.model.config.audio.window)
     report("animate", 0.2)
     style = None
     if ck.model.decomposition.has_style:

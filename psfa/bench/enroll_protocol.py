@@ -142,7 +142,7 @@ def _validation(person: ProtocolPerson, cache: Path, topology, reference) -> lis
 
 
 def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
-    windows, t = audio_to_windows(audio, feat)
+    windows, t = audio_to_windows(audio, feat, width=ck.model.config.audio.window)
     t = min(t, frames)
     pred = generate(ck.model, windows[:t], style, feat.silence, precision="fp32")
     if len(pred) < frames:  # audio a frame shorter than the video: hold the last pose

@@ -102,9 +102,9 @@ def _measure_network(preset: str, seconds: float, repeats: int, chunk: int, peak
     style = (np.zeros(model.config.decomposition.style_dim, np.float32)
              if model.decomposition.has_style else None)
     audio = test_audio(seconds)
-    windows, frames = audio_to_windows(audio, feat)
+    windows, frames = audio_to_windows(audio, feat, width=model.config.audio.window)
     default = resolve_precision("auto")
-    t_feat = _median_seconds(lambda: audio_to_windows(audio, feat), repeats)
+    t_feat = _median_seconds(lambda: audio_to_windows(audio, feat, width=model.config.audio.window), repeats)
     t_by = {p: _median_seconds(lambda p=p: generate(model, windows, style, feat.silence, precision=p), repeats)
             for p in ("fp32", "bf16")}
     t_net = t_by[default]
@@ -164,7 +164,7 @@ def precision_error(checkpoint: Path | str, seconds: float = 20.0) -> dict:
     in mm (all vertices and lip vertices), next to the size of the motion itself."""
     ck = load_checkpoint(checkpoint)
     feat = get_featurizer(ck.featurizer)
-    windows, _ = audio_to_windows(test_audio(seconds, seed=3), feat)
+    windows, _ = audio_to_windows(test_audio(seconds, seed=3), feat, width=ck.model.config.audio.window)
     style = (np.zeros(ck.model.config.decomposition.style_dim, np.float32)
              if ck.model.decomposition.has_style else None)
     ref = generate(ck.model, windows, style, feat.silence, precision="fp32")

@@ -81,7 +81,8 @@ def swap_errors(checkpoint: Path, corpus, train_corpus, test_ids: set[str]) -> d
     h = model.history
     for cid in sorted(test_ids):
         clip = corpus.load(cid)
-        win = audio_windows(corpus_features(corpus, cid, feat), clip.num_frames, feat.silence)
+        win = audio_windows(corpus_features(corpus, cid, feat), clip.num_frames, feat.silence,
+                            width=model.config.audio.window)
         motion = torch.as_tensor(clip.displacements)
         with torch.no_grad():
             content = model.decomposition.content(motion[None])

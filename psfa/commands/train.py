@@ -40,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="override the preset's closure-loss weight (paper 0; the enroll preset uses 5)")
     p.add_argument("--featurizer", default=None,
                    help="audio features, e.g. logmel+phones (default the preset's; fine-tuning keeps the init's)")
+    p.add_argument("--audio-window", type=int, default=None, metavar="W",
+                   help="feature frames per audio window (at 50 Hz; the preset's 16 = +-160 ms); from scratch only")
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (1 is fastest on a busy machine)")
     p.add_argument("--resume", action="store_true", help="continue the run saved in -o")
@@ -69,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
     if any(w is not None and w < 0 for w in (args.lip_weight, args.closure_weight)):
         raise UserError("--lip-weight and --closure-weight take a weight of 0 or more")
     config = get_preset(args.preset, **overrides)
+    if args.audio_window is not None:
+        if args.audio_window < 2 or args.audio_window % 2:
+            raise UserError("--audio-window takes an even number of feature frames, 2 or more")
+        config = replace(config, model=replace(config.model, audio=replace(config.model.audio, window=args.audio_window)))
     motion = with_loss_weights(config.motion, args.lip_weight, args.closure_weight)
     config = replace(config, motion=motion) if motion is not None else config
     corpora = []

@@ -114,9 +114,10 @@ def decode_style_only(model: JointModel, style, num_frames: int) -> np.ndarray:
 
 
 def audio_to_windows(audio: np.ndarray, featurizer, transcript: str | None = None,
-                     fps: float = 25.0) -> tuple[np.ndarray, int]:
-    """Audio ``(S,)`` 16 kHz -> ``(windows (T, 16, D), T)`` with ``T = floor(S / 16000 * fps)``."""
+                     fps: float = 25.0, width: int = 16) -> tuple[np.ndarray, int]:
+    """Audio ``(S,)`` 16 kHz -> ``(windows (T, width, D), T)`` with ``T = floor(S / 16000 * fps)``;
+    ``width`` is the model's ``config.audio.window`` (16 in the paper and the shipped base)."""
     audio = np.asarray(audio, np.float32).reshape(-1)
     num_frames = max(1, int(np.floor(audio.size / 16000.0 * fps + 1e-6)))
     feats = featurizer(audio, transcript)
-    return audio_windows(feats, num_frames, featurizer.silence, video_fps=fps), num_frames
+    return audio_windows(feats, num_frames, featurizer.silence, video_fps=fps, width=width), num_frames

@@ -92,7 +92,7 @@ def _mean_style(model, styles: dict) -> np.ndarray | None:
 
 def _gaps(model, feat, style, audio, motion, identity, topo) -> tuple[np.ndarray, np.ndarray]:
     """Tracked and audio-predicted inner-lip gaps ``(T,)`` of one clip."""
-    windows, t = audio_to_windows(audio, feat)
+    windows, t = audio_to_windows(audio, feat, width=model.config.audio.window)
     t = min(t, len(motion))
     pred = generate(model, windows[:t], style, feat.silence, precision="fp32")
     ident = np.asarray(identity, np.float32)[None]

@@ -80,8 +80,8 @@ def _open_topology(corpora: list[Corpus]) -> Topology:
 
 def make_sampler(corpora: list[Corpus], featurizer, config: TrainConfig, subjects: list[str] | None):
     return PairSampler(corpora, featurizer, batch_pairs=config.batch_pairs, window=config.window,
-                       history=config.history, hop=config.hop, seed=config.seed, subjects=subjects,
-                       augment=config.augment, repeats=config.corpus_repeats,
+                       history=config.history, hop=config.hop, width=config.model.audio.window,
+                       seed=config.seed, subjects=subjects, augment=config.augment, repeats=config.corpus_repeats,
                        closure_level=config.motion.closure_level if config.motion.closure_weight else None)
 
 
@@ -161,6 +161,7 @@ def _train(config, corpora, out_dir, init, subjects, progress, resume, device, i
     if not resume:
         model, config = initial_model(config, corpora, topology, len(sampler.subjects), subjects,
                                       Path(init) if init is not None else None)
+    sampler.width = model.config.audio.window  # a fine-tune (or resumed run) keeps its network's window
     if model.config.audio.feature_dim != featurizer.dim:
         raise UserError(f"model expects {model.config.audio.feature_dim}-d audio features, featurizer "
                         f"{featurizer.name!r} gives {featurizer.dim}")

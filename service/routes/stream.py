@@ -232,7 +232,7 @@ def _start_message(sid: str, style, loaded, session, dtype: str, cfg, mesh: bool
     ck = loaded.checkpoint
     out = {"type": "start", "session_id": sid, "style_version_id": style.id, "subject_id": style.subject_id,
            "fps": 25.0, "sample_rate": 16000, "num_vertices": int(ck.model.num_vertices), "dtype": dtype,
-           "output": output, "header_bytes": HEADER_BYTES, "lookahead_ms": lookahead_ms(ck.featurizer),
+           "output": output, "header_bytes": HEADER_BYTES, "lookahead_ms": lookahead_ms(ck.featurizer, ck.model.config.audio.window),
            "max_buffered_s": cfg.max_buffered_s, "topology": ck.topology.name}
     if output == "arkit":
         from psfa.export.arkit import ARKIT_NAMES

@@ -38,8 +38,6 @@ from service.streaming.parts import part_stream
 ALIGN = 2 * HOP
 #: feature frames per video frame
 _FEATURES_PER_FRAME = 2
-#: a video frame's window reaches this many feature frames past its centre frame (W = 16: 160 ms)
-_WINDOW_REACH = 8
 
 
 def streamable(name: str) -> bool:
@@ -47,11 +45,12 @@ def streamable(name: str) -> bool:
     return all(p.strip() in LOOKAHEAD_MS for p in name.split("+") if p.strip())
 
 
-def lookahead_ms(name: str) -> float:
-    """Audio needed past a video frame's time before that frame can be made: the window's 160 ms plus the
-    featurizer's own look-ahead (the algorithmic latency of streaming)."""
+def lookahead_ms(name: str, width: int = 16) -> float:
+    """Audio needed past a video frame's time before that frame can be made: half the model's window of
+    ``width`` feature frames (160 ms at 16) plus the featurizer's own look-ahead (the algorithmic latency
+    of streaming)."""
     parts = [p.strip() for p in name.split("+") if p.strip()]
-    return 1000.0 * _WINDOW_REACH / (_FEATURES_PER_FRAME * FPS) + max(LOOKAHEAD_MS[p] for p in parts)
+    return 1000.0 * (width // 2) / (_FEATURES_PER_FRAME * FPS) + max(LOOKAHEAD_MS[p] for p in parts)
 
 
 def stream_parts(name: str) -> list:
@@ -120,11 +119,15 @@ class IncrementalWindows:
     :func:`~psfa.inference.generate.audio_to_windows` of the whole audio (see the module docstring).
 
     ``featurizer``: the model's featurizer (for its silence features); ``parts``: :func:`stream_parts`
-    of its name; ``gain_db``: a fixed gain, or None for :class:`RunningGain`.
+    of its name; ``gain_db``: a fixed gain, or None for :class:`RunningGain`; ``width``: the model's
+    window (``config.audio.window`` feature frames).
     """
 
-    def __init__(self, featurizer, parts: list, gain_db: float | None = None) -> None:
+    def __init__(self, featurizer, parts: list, gain_db: float | None = None, width: int = 16) -> None:
         self.silence = np.asarray(featurizer.silence, np.float32)
+        self.width = width
+        self.reach = width // 2
+        """feature frames a video frame's window reaches past its centre frame (8 at W = 16: 160 ms)"""
         self.parts = parts
         self.streams = [part_stream(p) for p in parts]
         self.fixed_gain = None if gain_db is None else 10.0 ** (float(gain_db) / 20.0)
@@ -170,11 +173,12 @@ class IncrementalWindows:
         """Video frames whose windows can be made now (counted from frame 0)."""
         if self.ended:
             return self.total_frames or 0
-        return max(0, self.final_features() // _FEATURES_PER_FRAME - (_WINDOW_REACH // _FEATURES_PER_FRAME - 1))
+        # frame t's window reads feature frames up to 2t + reach - 1
+        return max(0, (self.final_features() - self.reach) // _FEATURES_PER_FRAME + 1)
 
     def samples_needed(self, frame: int) -> int:
         """Samples that must have arrived before video frame ``frame`` can be made (before the end)."""
-        feats = _FEATURES_PER_FRAME * frame + _WINDOW_REACH
+        feats = _FEATURES_PER_FRAME * frame + self.reach
         return feats * HOP + max(self.lookahead)
 
     # -- work ----------------------------------------------------------------------------------------
@@ -183,9 +187,9 @@ class IncrementalWindows:
         first = self.next_frame
         ready = self.ready_frames()
         if ready <= first:
-            return Step(first, np.zeros((0, 16, self.silence.size), np.float32))
+            return Step(first, np.zeros((0, self.width, self.silence.size), np.float32))
         self._featurize(self.final_features())
-        windows = audio_windows(self._feats, ready - first, self.silence,
+        windows = audio_windows(self._feats, ready - first, self.silence, width=self.width,
                                 first_frame=first - self._feat_start // _FEATURES_PER_FRAME)
         self.next_frame = ready
         self._trim()
@@ -215,7 +219,7 @@ class IncrementalWindows:
 
     def _trim(self) -> None:
         """Drop features no later window reads."""
-        keep_feat = max(0, _FEATURES_PER_FRAME * self.next_frame - _WINDOW_REACH - 2)
+        keep_feat = max(0, _FEATURES_PER_FRAME * self.next_frame - self.reach - 2)
         keep_feat -= keep_feat % _FEATURES_PER_FRAME
         if keep_feat > self._feat_start:
             self._feats = self._feats[keep_feat - self._feat_start:]

@@ -53,7 +53,8 @@ class StreamSession:
                  arkit=None) -> None:
         self.loaded = loaded
         self.arkit = arkit
-        self.windows = IncrementalWindows(loaded.featurizer, loaded.parts, gain_db)
+        self.windows = IncrementalWindows(loaded.featurizer, loaded.parts, gain_db,
+                                          width=loaded.checkpoint.model.config.audio.window)
         self.decoder = StreamingDecoder(loaded.checkpoint.model, style, loaded.featurizer.silence, precision)
         self.step_frames = max(1, int(step_frames))
         self.lock = threading.Lock()

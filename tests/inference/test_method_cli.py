@@ -76,6 +76,32 @@ def test_train_with_another_featurizer(tmp_path, capsys):
     assert "unknown featurizer 'nope'" in err and len(err.strip().splitlines()) == 1
 
 
+def test_train_with_a_wider_audio_window(tmp_path, capsys):
+    """--audio-window trains a network on wider windows; fine-tuning keeps that width and animate and the
+    enroll job's metrics cut windows of the model's width (a 16-frame window would be refused)."""
+    from psfa.data.synth import make_corpus
+    from psfa.pipeline import animate
+    from psfa.training.checkpoint import load_checkpoint
+
+    corpus = make_corpus(tmp_path / "corpus", subjects=2, sentences=2, seed=4)
+    ck = tmp_path / "ck"
+    assert main(["train", "--preset", "tiny", "--audio-window", "24", "--corpus", str(corpus.root),
+                 "--max-steps", "1", "--threads", "1", "-o", str(ck)]) == 0
+    assert load_checkpoint(ck).model.config.audio.window == 24
+    tuned = tmp_path / "tuned"
+    assert main(["train", "--preset", "tiny", "--init", str(ck), "--corpus", str(corpus.root), "--max-steps", "1",
+                 "--threads", "1", "-o", str(tuned)]) == 0
+    assert load_checkpoint(tuned).model.config.audio.window == 24
+    audio = corpus.load(corpus.infos[0].id).audio
+    anim = animate(audio, tuned, np.zeros(8, np.float32))
+    assert anim.displacements.shape == (int(len(audio) / 640), 468, 3)
+    capsys.readouterr()
+    for bad in ("7", "0"):
+        assert main(["train", "--preset", "tiny", "--audio-window", bad, "--corpus", str(corpus.root),
+                     "-o", str(tmp_path / "ck2")]) == 2
+        assert "--audio-window" in capsys.readouterr().err
+
+
 def test_train_repeat_counts_per_corpus(tmp_path, capsys):
     from psfa.data.synth import make_corpus
 

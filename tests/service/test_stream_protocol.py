@@ -258,21 +258,24 @@ def _voiced(seconds: float) -> np.ndarray:
     return (np.round(x * 32767) / 32767).astype(np.float32)
 
 
-def test_incremental_features_equal_the_whole_file_windows() -> None:
+@pytest.mark.parametrize("width", [16, 18, 32])
+def test_incremental_features_equal_the_whole_file_windows(width: int) -> None:
     """Each featurizer part runs incrementally (service/streaming/parts.py: every feature frame computed
-    once); with the whole-file gain the streamed windows equal the whole file's, whatever the chunking."""
+    once); with the whole-file gain the streamed windows equal the whole file's, whatever the chunking,
+    for the paper's 16-frame windows and wider ones (a model trained with ``--audio-window``)."""
     from psfa.audio.decode import normalise_loudness
     from psfa.audio.features import get_featurizer
     from psfa.inference.generate import audio_to_windows
-    from service.streaming.features import IncrementalWindows, stream_parts
+    from service.streaming.features import IncrementalWindows, lookahead_ms, stream_parts
 
     audio = _voiced(4.0)
     feat = get_featurizer("logmel+speechemb")
-    whole, frames = audio_to_windows(audio, feat)
+    assert lookahead_ms(feat.name, width) == pytest.approx(lookahead_ms(feat.name) + 10.0 * (width - 16))  # 20 ms frames
+    whole, frames = audio_to_windows(audio, feat, width=width)
     gain_db = float(20 * np.log10(np.abs(normalise_loudness(audio)).max() / np.abs(audio).max()))
     rng = np.random.default_rng(1)
     for sizes in ((320,), (50, 4000), (7, 700)):
-        iw = IncrementalWindows(feat, stream_parts(feat.name), gain_db)
+        iw = IncrementalWindows(feat, stream_parts(feat.name), gain_db, width=width)
         got, i = [], 0
         while i < audio.size:
             k = sizes[0] if len(sizes) == 1 else int(rng.integers(*sizes))
@@ -283,7 +286,7 @@ def test_incremental_features_equal_the_whole_file_windows() -> None:
         iw.end()
         got.append(iw.step().windows)
         got = np.concatenate(got)
-        assert got.shape == whole.shape == (frames, 16, 136)
+        assert got.shape == whole.shape == (frames, width, 136)
         assert np.abs(got[..., :40] - whole[..., :40]).max() < 1e-4  # logmel
         assert np.abs(got[..., 40:] - whole[..., 40:]).max() < 0.05  # speechemb (scale ~70)
 
