@@ -74,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     if args.audio_window is not None:
         if args.audio_window < 2 or args.audio_window % 2:
             raise UserError("--audio-window takes an even number of feature frames, 2 or more")
+        if args.init is not None or config.init == "base":
+            raise UserError("--audio-window is for training from scratch; a fine-tune keeps its base's window")
         config = replace(config, model=replace(config.model, audio=replace(config.model.audio, window=args.audio_window)))
     motion = with_loss_weights(config.motion, args.lip_weight, args.closure_weight)
     config = replace(config, motion=motion) if motion is not None else config

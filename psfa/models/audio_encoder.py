@@ -38,7 +38,7 @@ class AudioEncoder(nn.Module):
     """``(B, T, W, D)`` feature windows -> ``(B, T, d_model)`` audio codes a_t.
 
     Each frame's window is encoded independently, so frame t depends only on the audio inside its
-    window (t/25 s - 160 ms .. t/25 s + 160 ms).
+    window (t/25 s - 160 ms .. t/25 s + 160 ms at W = 16; W x 10 ms each side in general).
     """
 
     def __init__(self, config: AudioEncoderConfig) -> None:

@@ -100,6 +100,9 @@ def test_train_with_a_wider_audio_window(tmp_path, capsys):
         assert main(["train", "--preset", "tiny", "--audio-window", bad, "--corpus", str(corpus.root),
                      "-o", str(tmp_path / "ck2")]) == 2
         assert "--audio-window" in capsys.readouterr().err
+    assert main(["train", "--preset", "tiny", "--init", str(ck), "--audio-window", "16", "--corpus",
+                 str(corpus.root), "-o", str(tmp_path / "ck3")]) == 2
+    assert "keeps its base's window" in capsys.readouterr().err
 
 
 def test_train_repeat_counts_per_corpus(tmp_path, capsys):
