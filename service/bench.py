@@ -28,7 +28,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from service.bench_service import free_port, stop_group
+from service.bench_service import free_port, health_is_warm, stop_group
 
 log = logging.getLogger(__name__)
 REPO = Path(__file__).resolve().parents[1]
@@ -69,6 +69,16 @@ class Server:
                 return
             time.sleep(0.3)
         raise RuntimeError("no worker heartbeat")
+
+    def wait_warm(self, timeout: float = 180) -> float:
+        """Wait until every worker and the API's fast path have loaded their models (a job sent before
+        runs wherever is warm first, so that some process meets its inputs later); the seconds waited."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if health_is_warm(httpx.get(self.url + "/v1/health", timeout=5).json()) is not False:
+                return round(time.monotonic() - t0, 1)
+            time.sleep(0.3)
+        raise RuntimeError(f"the service's models were not warm in {timeout} s")
 
     def rss_peak_kib(self) -> int:
         for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():

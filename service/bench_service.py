@@ -68,6 +68,17 @@ def _plain_uvicorn_shim(folder: Path) -> Path:
     return folder
 
 
+def health_is_warm(health: dict | None) -> bool | None:
+    """From a ``GET /v1/health`` body: True when every worker's models and the API's fast path (where
+    enabled) are loaded, False while any is warming, None for a service that does not report it."""
+    h = health or {}
+    models = (h.get("checks", {}).get("workers", {}) or {}).get("models")
+    if models is None and "fast_path" not in h:
+        return None
+    fast = h.get("fast_path") or {}
+    return bool(models and all(m == "warm" for m in models.values()) and (not fast.get("enabled") or fast.get("warm")))
+
+
 @dataclass
 class Service:
     """``python -m service`` of the tree ``root`` on a fresh data dir, as ``make up`` starts it."""
@@ -120,12 +131,7 @@ class Service:
     def is_warm(self) -> bool | None:
         """One look at the health: True when the worker and the fast path are warm, None for a
         service that does not report it (a tree from before warm workers)."""
-        h = self.health() or {}
-        models = (h.get("checks", {}).get("workers", {}) or {}).get("models")
-        if models is None and "fast_path" not in h:
-            return None
-        fast = h.get("fast_path") or {}
-        return bool(models and all(m == "warm" for m in models.values()) and (not fast.get("enabled") or fast.get("warm")))
+        return health_is_warm(self.health())
 
     def since_start(self) -> float:
         return round(time.perf_counter() - self.t_start, 2)

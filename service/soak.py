@@ -8,13 +8,19 @@ until it ends and downloads its NPZ; some text posts are repeated with their Ide
 *reader* thread reads old jobs and job lists meanwhile.
 
 The speech comes from a fixed set (:data:`SENTENCES`, :data:`WAV_SECONDS`), each animated in the
-warm-up (several at once, so that every process that animates sees each), so the memory figures show growth per request (a leak), not the one-time fill of the worker's
-shape-keyed caches (oneDNN primitives, the ONNX runtime arena), which grow with every new input length up
-to their caps (about +440 MiB over the first 150 distinct lengths in one worker process, then flat). Afterwards it checks that no job was lost (every
-id a POST returned ends ``succeeded``) or duplicated (the registry holds exactly those jobs, each run
-once with one artifact per output, replays answered the same id), and reports per request kind the
-count, errors and p50/p99 latency, and the resident memory of the service processes before (after a
-warm-up) and after.
+warm-up, several at once so that every process that animates sees each, so the memory figures show
+growth per request (a leak), not the one-time fill of the shape-keyed caches (oneDNN primitives, the
+ONNX runtime arena), which grow with every new input length up to their caps (about +440 MiB over the
+first 150 distinct lengths in one worker process, then flat). The warm-up starts once the health says
+every worker and the API's fast path have loaded their models: before that the fast path, still
+loading, leaves inputs to the worker and first meets them in the measured traffic. The results say
+which process ran how many warm-up and measured jobs, and the anonymous part of each process's memory
+beside its resident total.
+
+Afterwards it checks that no job was lost (every id a POST returned ends ``succeeded``) or duplicated
+(the registry holds exactly those jobs, each run once with one artifact per output, replays answered
+the same id), and reports per request kind the count, errors and p50/p99 latency, and the resident
+memory of the service processes before (after the warm-up) and after.
 """
 
 from __future__ import annotations
@@ -251,9 +257,11 @@ class Traffic:
                     self.rec.call("health", lambda: client.get(f"{self.url}/v1/health"))
 
 
-def tree_rss_kib(pid: int, min_age_s: float = 2.0) -> dict[int, int]:
-    """VmRSS (KiB) of ``pid`` and of its descendants, by pid; descendants younger than ``min_age_s`` are
-    left out (a fork about to run a tool, espeak-ng or ffmpeg, briefly shows its parent's memory)."""
+def tree_memory_kib(pid: int, min_age_s: float = 2.0) -> dict[int, tuple[int, int]]:
+    """(VmRSS, RssAnon) in KiB of ``pid`` and of its descendants, by pid: resident memory, and the part
+    of it that is not file pages (what a leak grows; mapped libraries come and go under the page cache).
+    Descendants younger than ``min_age_s`` are left out (a fork about to run a tool, espeak-ng or ffmpeg,
+    briefly shows its parent's memory)."""
     ticks = os.sysconf("SC_CLK_TCK")
     uptime = float(Path("/proc/uptime").read_text().split()[0])
     children: dict[int, list[int]] = defaultdict(list)
@@ -266,32 +274,37 @@ def tree_rss_kib(pid: int, min_age_s: float = 2.0) -> dict[int, int]:
                 started[int(entry.name)] = int(fields[19]) / ticks
             except (OSError, IndexError, ValueError):
                 continue
-    out: dict[int, int] = {}
+    out: dict[int, tuple[int, int]] = {}
     todo = [pid]
     while todo:
         p = todo.pop()
         if p != pid and uptime - started.get(p, 0.0) < min_age_s:
             continue
         try:
-            rss = [ln for ln in Path(f"/proc/{p}/status").read_text().splitlines() if ln.startswith("VmRSS:")]
+            status = dict(ln.split(":", 1) for ln in Path(f"/proc/{p}/status").read_text().splitlines() if ":" in ln)
         except OSError:
             continue
-        if rss:
-            out[p] = int(rss[0].split()[1])
+        if "VmRSS" in status:
+            out[p] = (int(status["VmRSS"].split()[0]), int(status.get("RssAnon", "0 kB").split()[0]))
         todo += children.get(p, [])
     return out
 
 
 def memory(api_pid: int) -> dict:
-    """Resident memory of the service in MiB: the API process, the worker processes, their sum."""
-    rss = tree_rss_kib(api_pid)
-    api = rss.pop(api_pid, 0)
-    return {"api_mib": round(api / 1024, 1), "workers_mib": round(sum(rss.values()) / 1024, 1),
-            "worker_processes": len(rss), "total_mib": round((api + sum(rss.values())) / 1024, 1)}
+    """Resident memory of the service in MiB: the API process, the worker processes, their sum; and
+    the anonymous part of each (``*_anon_mib``)."""
+    mem = tree_memory_kib(api_pid)
+    api, api_anon = mem.pop(api_pid, (0, 0))
+    workers, workers_anon = sum(m[0] for m in mem.values()), sum(m[1] for m in mem.values())
+    return {"api_mib": round(api / 1024, 1), "workers_mib": round(workers / 1024, 1),
+            "worker_processes": len(mem), "total_mib": round((api + workers) / 1024, 1),
+            "api_anon_mib": round(api_anon / 1024, 1), "workers_anon_mib": round(workers_anon / 1024, 1),
+            "total_anon_mib": round((api_anon + workers_anon) / 1024, 1)}
 
 
-def audit(data_dir: Path, tenant_id: str, rec: Recorder) -> dict:
-    """Lost and duplicated jobs, from the API's answers and the registry."""
+def audit(data_dir: Path, tenant_id: str, rec: Recorder, warmup_jobs: set[str] | None = None) -> dict:
+    """Lost and duplicated jobs, from the API's answers and the registry; which process ran the
+    warm-up's jobs and the measured ones (``api@...`` the fast path, else a worker)."""
     from sqlalchemy import func, select
 
     from psfa.settings import Settings
@@ -306,7 +319,7 @@ def audit(data_dir: Path, tenant_id: str, rec: Recorder) -> dict:
                                      .group_by(Artifact.job_id)).all())
     finally:
         registry.dispose()
-    posted = set(rec.jobs)
+    posted, warmup = set(rec.jobs), warmup_jobs or set()
     lost = sorted(j for j in posted if j not in rows or rows[j].status != "succeeded")
     return {"jobs_posted": len(posted), "jobs_in_registry": len(rows),
             "succeeded": sum(1 for j in posted if j in rows and rows[j].status == "succeeded"),
@@ -316,7 +329,18 @@ def audit(data_dir: Path, tenant_id: str, rec: Recorder) -> dict:
             "run_more_than_once": sorted(j for j in posted if j in rows and rows[j].attempts != 1),
             "wrong_output_count": sorted(j for j in posted if j in rows and rows[j].status == "succeeded"
                                          and outputs.get(j, 0) != 1),
-            "replays": rec.replays, "replay_mismatches": rec.replay_mismatches}
+            "replays": rec.replays, "replay_mismatches": rec.replay_mismatches,
+            "warmup_by_process": _by_process(rows, posted & warmup),
+            "measured_by_process": _by_process(rows, posted - warmup)}
+
+
+def _by_process(rows: dict, ids: set[str]) -> dict[str, int]:
+    """How many of the jobs ``ids`` each process ran, by the job's ``worker`` field."""
+    counts: dict[str, int] = defaultdict(int)
+    for j in ids:
+        if j in rows:
+            counts[rows[j].worker or "none"] += 1
+    return dict(sorted(counts.items()))
 
 
 def run_soak(cfg: SoakConfig, out_dir: Path | None = None, progress=None) -> dict:
@@ -333,10 +357,12 @@ def run_soak(cfg: SoakConfig, out_dir: Path | None = None, progress=None) -> dic
     try:
         seed_subject(root, tenant)
         server.wait_worker()
+        results["models_warm_wait_s"] = server.wait_warm()
         traffic = Traffic(server.url, server.headers, cfg, Recorder())
         t_warm = time.monotonic()
         traffic.warm_up()
         results["warmup_s"] = round(time.monotonic() - t_warm, 1)
+        warmup_jobs = set(traffic.rec.jobs)
         rec = Recorder()  # the warm-up's requests are not counted; its jobs are audited with the rest
         rec.jobs, rec.replays = dict(traffic.rec.jobs), traffic.rec.replays
         rec.replay_mismatches, rec.stuck = traffic.rec.replay_mismatches, traffic.rec.stuck
@@ -365,11 +391,11 @@ def run_soak(cfg: SoakConfig, out_dir: Path | None = None, progress=None) -> dic
         results["requests_total"] = sum(v["count"] for v in results["requests"].values())
         results["server_errors"] = sum(v["server_errors"] for v in results["requests"].values())
         results["transport_errors"] = sum(v["transport_errors"] for v in results["requests"].values())
-        results["jobs"] = audit(root, tenant, rec)
+        results["jobs"] = audit(root, tenant, rec, warmup_jobs)
         results["jobs"]["per_minute"] = round(results["jobs"]["jobs_posted"] / max(results["seconds"], 1) * 60, 1)
         before, after = results["memory_before"], results["memory_after"]
-        results["memory_growth_mib"] = {k: round(after[k] - before[k], 1) for k in ("api_mib", "workers_mib",
-                                                                                     "total_mib")}
+        results["memory_growth_mib"] = {k: round(after[k] - before[k], 1) for k in (
+            "api_mib", "workers_mib", "total_mib", "api_anon_mib", "workers_anon_mib", "total_anon_mib")}
         results["service_log_tail"] = (root / "server.log").read_text(errors="replace")[-3000:]
     finally:
         server.stop()

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import websockets
+from websockets.exceptions import ConnectionClosed
 
 from psfa.streaming.frames import decode_frame
 
@@ -41,6 +43,13 @@ class StreamRefused(RuntimeError):
         self.message = message
 
 
+def _closed_refusal(e: ConnectionClosed) -> StreamRefused:
+    """A close without an error message before it, as a refusal: the server's ``4000 + status`` code
+    and its reason (the error's detail)."""
+    code, reason = (e.rcvd.code, e.rcvd.reason) if e.rcvd is not None else (None, str(e))
+    return StreamRefused({"code": f"closed-{code}" if code is not None else "closed", "detail": reason})
+
+
 def ws_url(url: str) -> str:
     """``http(s)://host[:port]`` or ``ws(s)://...`` -> the ``/v1/stream`` WebSocket URL."""
     base = url.rstrip("/")
@@ -55,7 +64,6 @@ async def stream_audio(url: str, key: str, audio: np.ndarray, subject_id: str | 
                        output: str = "vertices") -> StreamResult:
     """Stream ``audio (S,)`` float32 16 kHz through the server at ``url``; see the module docstring.
     ``output``: ``vertices`` (displacement frames) or ``arkit`` (52 weights per frame)."""
-    import websockets
 
     pcm = (np.clip(audio, -1.0, 1.0) * 32767).astype("<i2")
     chunk = max(1, int(16000 * chunk_ms / 1000.0))
@@ -70,8 +78,14 @@ async def stream_audio(url: str, key: str, audio: np.ndarray, subject_id: str | 
     async with websockets.connect(ws_url(url), additional_headers={"Authorization": f"Bearer {key}"},
                                   max_size=2 ** 24) as ws:
         t_open = time.monotonic()
-        await ws.send(json.dumps(start_msg))
-        hello = json.loads(await ws.recv())
+        try:
+            await ws.send(json.dumps(start_msg))
+        except ConnectionClosed:
+            pass  # refused before the start was read (bad key): the error message is buffered, read below
+        try:
+            hello = json.loads(await ws.recv())
+        except ConnectionClosed as e:
+            raise _closed_refusal(e) from e
         if hello.get("type") == "error":
             raise StreamRefused(hello)
         lookahead = float(hello["lookahead_ms"]) / 1000.0
@@ -79,40 +93,49 @@ async def stream_audio(url: str, key: str, audio: np.ndarray, subject_id: str | 
         end: dict = {}
 
         async def reader() -> None:
-            async for msg in ws:
-                if isinstance(msg, bytes):
-                    t, _, disp = decode_frame(msg)
-                    frames[t] = disp
-                    arrived[t] = time.monotonic()
-                    progress.set()
-                else:
-                    m = json.loads(msg)
-                    if m.get("type") == "error":
-                        raise StreamRefused(m)
-                    if m.get("type") == "end":
-                        end.update(m)
-                        return
+            try:
+                async for msg in ws:
+                    if isinstance(msg, bytes):
+                        t, _, disp = decode_frame(msg)
+                        frames[t] = disp
+                        arrived[t] = time.monotonic()
+                        progress.set()
+                    else:
+                        m = json.loads(msg)
+                        if m.get("type") == "error":
+                            raise StreamRefused(m)
+                        if m.get("type") == "end":
+                            end.update(m)
+                            return
+            finally:
+                progress.set()  # a sender waiting for frames sees the reader is done
 
         task = asyncio.create_task(reader())
         t0 = time.monotonic()
-        for i in range(0, pcm.size, chunk):
-            if realtime:
-                delay = t0 + i / 16000.0 - time.monotonic()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-            else:
-                while i / 16000.0 - len(frames) / 25.0 - lookahead > ahead_s and not task.done():
-                    progress.clear()
-                    await progress.wait()
-            if task.done():
-                break
-            await ws.send(pcm[i:i + chunk].tobytes())
-            sent_end.append(min(pcm.size, i + chunk))
-            sent_at.append(time.monotonic())
-        end_at = time.monotonic()
-        if not task.done():
-            await ws.send(json.dumps({"type": "end"}))
-        await task
+        try:
+            for i in range(0, pcm.size, chunk):
+                if realtime:
+                    delay = t0 + i / 16000.0 - time.monotonic()
+                    if delay > 0:
+                        await asyncio.sleep(delay)
+                else:
+                    while i / 16000.0 - len(frames) / 25.0 - lookahead > ahead_s and not task.done():
+                        progress.clear()
+                        await progress.wait()
+                if task.done():
+                    break
+                await ws.send(pcm[i:i + chunk].tobytes())
+                sent_end.append(min(pcm.size, i + chunk))
+                sent_at.append(time.monotonic())
+            end_at = time.monotonic()
+            if not task.done():
+                await ws.send(json.dumps({"type": "end"}))
+        except ConnectionClosed:
+            end_at = time.monotonic()  # the server closed mid-stream: the reader has its error message
+        try:
+            await task
+        except ConnectionClosed as e:
+            raise _closed_refusal(e) from e
     reach = hello.get("lookahead_ms", 560.0) * 16.0  # samples past a frame's time it needs
     lat, late = [], 0
     for t, at in arrived.items():
