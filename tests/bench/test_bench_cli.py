@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from psfa.cli import main
 
@@ -17,6 +18,7 @@ def _png(path: Path) -> None:
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", path
 
 
+@pytest.mark.slow  # ~27 s: the whole speed suite on the tiny network (make test runs it, not the inner loop)
 def test_speed_tiny(tmp_path, settings_env):
     out = tmp_path / "speed"
     assert main(["bench", "speed", "--tiny", "--out", str(out)]) == 0
@@ -54,6 +56,7 @@ def test_quality_tiny_synthetic(tmp_path, settings_env, monkeypatch):
         _png(out / name)
 
 
+@pytest.mark.slow  # ~19 s: two seeds of the synthetic protocol, three variants trained each
 def test_swap_two_seeds(tmp_path, settings_env):
     out = tmp_path / "swap"
     rc = main(["bench", "swap", "--seeds", "0,1", "--steps", "2", "--out", str(out), "--work", str(tmp_path / "w")])
