@@ -287,7 +287,7 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
 
 def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,
                    transcript: str | None = None, chunk: int | None = None, precision: str = "auto",
-                   recognise: bool = False):
+                   recognise: bool = False, aligner=None):
     """:func:`animate` with a loaded checkpoint ``ck`` and its featurizer ``feat``.
 
     ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
@@ -296,6 +296,8 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
     closed on every /p b m/ that forced alignment finds (:func:`close_bilabials`); with ``recognise`` and
     no transcript, pocketsphinx recognises the words first (English; 0.2-0.4 s per second of speech on
     the 2-core box). The animation's ``info["closures"]`` says how many and where the words came from.
+    ``aligner``: what aligns the transcript, as :func:`~psfa.audio.alignment.align_phones` (the default)
+    or an :class:`~psfa.audio.alignment.AlignerProcess`.
     """
     report = progress or (lambda stage, fraction: None)
     report("animate", 0.0)
@@ -318,7 +320,7 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
     if words is None and recognise:
         transcript, words = transcribe(audio).text, "recognised"
     if words and transcript:
-        disp, info["closures"] = close_bilabials(disp, audio, transcript, ck)
+        disp, info["closures"] = close_bilabials(disp, audio, transcript, ck, aligner=aligner)
         info["closures"]["words"] = words
     identity = ck.identity if ck.identity is not None else ck.topology.template
     anim = Animation(displacements=disp.astype(np.float32), identity=np.asarray(identity, np.float32),
@@ -329,15 +331,17 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
 
 
 def close_bilabials(disp: np.ndarray, audio: np.ndarray, transcript: str, ck,
-                    spans: list[tuple[int, int]] | None = None) -> tuple[np.ndarray, dict]:
+                    spans: list[tuple[int, int]] | None = None, aligner=None) -> tuple[np.ndarray, dict]:
     """``disp (T, N, 3)`` with the lips closed on the /p b m/ of ``transcript`` aligned to ``audio (S,)``
     16 kHz (:mod:`psfa.inference.closures`), and a summary: segments found, the closure shape's source
     (``enrollment``: fitted on the enrollment's tracking and kept in the checkpoint; ``animation``: a
     model enrolled before that, so fitted on the predicted motion itself). ``spans``: the 25 fps frame
-    spans of those /p b m/ when the caller has aligned this audio and transcript already."""
+    spans of those /p b m/ when the caller has aligned this audio and transcript already; else
+    ``aligner`` (default :func:`~psfa.audio.alignment.align_phones`) aligns them."""
     centre = ck.topology.centre_lip_pairs
     if spans is None:
-        spans = [p.frames(25.0, len(disp)) for p in bilabial_segments(align_phones(audio, transcript))]
+        phones = (aligner or align_phones)(audio, transcript)
+        spans = [p.frames(25.0, len(disp)) for p in bilabial_segments(phones)]
     summary: dict = {"segments": len(spans), "shape": "enrollment" if "closure" in ck.meta else "animation"}
     if not spans:
         log.info("transcript given, but forced alignment found no /p b m/ to close")

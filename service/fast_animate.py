@@ -24,6 +24,7 @@ import socket
 import threading
 from typing import Any
 
+from psfa.audio.alignment import AlignerProcess
 from psfa.settings import Settings
 from service.registry import jobs as jobstate
 from service.registry.db import Registry
@@ -62,10 +63,13 @@ class FastAnimator:
         return self.slots > 0 and self.settings.fast_animate_max_s > 0
 
     def start(self) -> None:
-        """Load the models in the background (worker/warm.py); until then jobs go to the queue."""
+        """Load the models in the background (worker/warm.py); until then jobs go to the queue. Start the
+        child process that aligns transcripts (:class:`~psfa.audio.alignment.AlignerProcess`)."""
         if self.enabled:
             from worker import warm
 
+            self.ctx.aligner = AlignerProcess()
+            self.ctx.aligner.warm()
             warm.start(self.ctx)
 
     def stop(self) -> None:
@@ -73,6 +77,8 @@ class FastAnimator:
         with self._lock:
             self._stopped = True
         self._pool.shutdown(wait=True)
+        if self.ctx.aligner is not None:
+            self.ctx.aligner.close()
 
     def status(self) -> dict[str, Any]:
         """For ``GET /v1/health``: whether it runs, is warm, and how busy it is."""

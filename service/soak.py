@@ -13,7 +13,9 @@ growth per request (a leak), not the one-time fill of the shape-keyed caches (on
 ONNX runtime arena), which grow with every new input length up to their caps (about +440 MiB over the
 first 150 distinct lengths in one worker process, then flat). The warm-up starts once the health says
 every worker and the API's fast path have loaded their models: before that the fast path, still
-loading, leaves inputs to the worker and first meets them in the measured traffic. The results say
+loading, leaves inputs to the worker and first meets them in the measured traffic. Then the same mix
+runs for ``settle_s`` unmeasured (:attr:`SoakConfig.settle_s`: the heaps' one-time growth under
+concurrent jobs). The results say
 which process ran how many warm-up and measured jobs, and the anonymous part of each process's memory
 beside its resident total.
 
@@ -76,6 +78,12 @@ class SoakConfig:
     seed: int = 0
     sample_s: float = 5.0
     """How often the service's memory is sampled."""
+    settle_s: float = 30.0
+    """Seconds of the measured mix run after the warm-up and before the first memory sample, not counted:
+    besides the caches the warm-up fills, the processes' heaps grow once under concurrent jobs and keep
+    what they grew (glibc raises its mmap threshold as large blocks are freed, then keeps freed heap):
+    a 10-minute soak measured without it saw a worker's resident set swing 708-789 MiB over its first
+    40 s, then hold at ~785 for nine minutes."""
 
 
 @dataclass
@@ -235,6 +243,24 @@ class Traffic:
             rec.call("get_artifact", lambda: client.get(self.url + job["urls"]["artifacts"]["npz"],
                                                        headers=self.headers))
 
+    def run(self, seconds: float, sample=None) -> None:
+        """The client and reader threads for ``seconds``, then stop them and wait for their jobs to end;
+        ``sample(elapsed_s)`` is called every ``sample_s`` meanwhile."""
+        self.stop = threading.Event()
+        threads = ([threading.Thread(target=self.client_loop, args=(i,), daemon=True) for i in range(self.cfg.clients)]
+                   + [threading.Thread(target=self.reader_loop, args=(i,), daemon=True)
+                      for i in range(self.cfg.readers)])
+        t0 = time.monotonic()
+        for t in threads:
+            t.start()
+        while (elapsed := time.monotonic() - t0) < seconds:
+            time.sleep(min(self.cfg.sample_s, seconds - elapsed))
+            if sample is not None:
+                sample(time.monotonic() - t0)
+        self.stop.set()
+        for t in threads:
+            t.join(self.cfg.job_timeout_s + 30)
+
     def client_loop(self, i: int) -> None:
         rng = random.Random(self.cfg.seed * 1000 + i)
         with httpx.Client(timeout=60) as client:
@@ -363,26 +389,23 @@ def run_soak(cfg: SoakConfig, out_dir: Path | None = None, progress=None) -> dic
         traffic.warm_up()
         results["warmup_s"] = round(time.monotonic() - t_warm, 1)
         warmup_jobs = set(traffic.rec.jobs)
-        rec = Recorder()  # the warm-up's requests are not counted; its jobs are audited with the rest
+        if cfg.settle_s > 0:  # the measured mix, not measured: the allocators' one-time growth happens here
+            traffic.run(cfg.settle_s)
+        results["settle_s"] = cfg.settle_s
+        rec = Recorder()  # the warm-up's and settling's requests are not counted; their jobs are audited
         rec.jobs, rec.replays = dict(traffic.rec.jobs), traffic.rec.replays
         rec.replay_mismatches, rec.stuck = traffic.rec.replay_mismatches, traffic.rec.stuck
         traffic.rec = rec
         results["memory_before"] = memory(server.proc.pid)
         timeline = [{"t_s": 0.0, **results["memory_before"]}]
-        threads = ([threading.Thread(target=traffic.client_loop, args=(i,), daemon=True) for i in range(cfg.clients)]
-                   + [threading.Thread(target=traffic.reader_loop, args=(i,), daemon=True)
-                      for i in range(cfg.readers)])
-        t0 = time.monotonic()
-        for t in threads:
-            t.start()
         duration = cfg.minutes * 60
-        while (elapsed := time.monotonic() - t0) < duration:
-            time.sleep(min(cfg.sample_s, duration - elapsed))
-            timeline.append({"t_s": round(time.monotonic() - t0, 1), **memory(server.proc.pid)})
-            report("soak", min(1.0, (time.monotonic() - t0) / duration))
-        traffic.stop.set()
-        for t in threads:
-            t.join(cfg.job_timeout_s + 30)
+
+        def sample(elapsed: float) -> None:
+            timeline.append({"t_s": round(elapsed, 1), **memory(server.proc.pid)})
+            report("soak", min(1.0, elapsed / duration))
+
+        t0 = time.monotonic()
+        traffic.run(duration, sample)
         results["seconds"] = round(time.monotonic() - t0, 1)
         results["memory_after"] = memory(server.proc.pid)
         results["memory_peak_total_mib"] = max(m["total_mib"] for m in timeline)
@@ -422,8 +445,10 @@ def write_report(out_dir: Path, results: dict) -> None:
     text = (f"# Soak\n\n{markdown_header(results['machine'])} Load average {results['loadavg_start']} at the "
             f"start, {results['loadavg_end']} at the end.\n\n"
             f"{results['config']['clients']} clients and {results['config']['readers']} reader(s) for "
-            f"{results['seconds']} s against `python -m service` (service/soak.py): "
-            f"{results['requests_total']} requests, {results['server_errors']} server errors, "
+            f"{results['seconds']} s against `python -m service` (service/soak.py)"
+            + (f", after a {results['settle_s']} s settling run of the same mix (not counted)" if results.get("settle_s")
+               else "")
+            + f": {results['requests_total']} requests, {results['server_errors']} server errors, "
             f"{results['transport_errors']} transport errors.\n\n"
             + table(["request", "count", "5xx", "4xx", "transport errors", "p50 ms", "p99 ms"], rows)
             + f"\n\nJobs: {jobs['jobs_posted']} posted ({jobs['by_source']}), {jobs['succeeded']} succeeded, "
@@ -433,6 +458,13 @@ def write_report(out_dir: Path, results: dict) -> None:
             f"Resident memory (MiB) before / after: API {before['api_mib']} / {after['api_mib']}, workers "
             f"{before['workers_mib']} / {after['workers_mib']}, total {before['total_mib']} / {after['total_mib']} "
             f"(peak {results['memory_peak_total_mib']}).\n")
+    if "total_anon_mib" in before:  # results of soaks from before these were recorded lack them
+        text += (f"\nOf which anonymous (not file pages), before / after: API {before['api_anon_mib']} / "
+                 f"{after['api_anon_mib']}, workers {before['workers_anon_mib']} / {after['workers_anon_mib']}.\n")
+    if "warmup_by_process" in jobs:
+        text += (f"\nJobs by the process that ran them (`api@...`: the API's fast path): warm-up "
+                 f"{jobs['warmup_by_process']} after {results['models_warm_wait_s']} s waiting for warm models, "
+                 f"measured {jobs['measured_by_process']}.\n")
     write_markdown(out_dir / "report.md", text)
 
 

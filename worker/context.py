@@ -62,6 +62,10 @@ class WorkerContext:
     lock: threading.Lock = field(default_factory=threading.Lock)
     warm: WarmState = field(default_factory=lambda: WarmState())
     """Whether the models were loaded at start (worker/warm.py)."""
+    aligner: Any = None
+    """What aligns transcripts for the lip closures: None, pocketsphinx in this process; the API's fast
+    path sets a :class:`psfa.audio.alignment.AlignerProcess` (pocketsphinx holds the GIL while it
+    decodes, which would stall every request the API serves meanwhile)."""
 
     @property
     def work_root(self) -> Path:

@@ -32,7 +32,7 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
     feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
     with inference_threads(ctx):
         return animate_loaded(audio, ck, feat, style_code, progress, transcript=transcript,
-                              precision=ctx.settings.inference_precision, recognise=recognise)
+                              precision=ctx.settings.inference_precision, recognise=recognise, aligner=ctx.aligner)
 
 
 def inference_threads(ctx: WorkerContext):

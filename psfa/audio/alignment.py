@@ -2,11 +2,16 @@
 
 The aligner needs the transcript. Words missing from pocketsphinx's dictionary are dropped (the
 alignment then skips them as noise); when nothing can be aligned an empty list comes back.
+
+pocketsphinx holds the GIL for the whole decode (a 4 s clip: about 0.9 s during which no other thread of
+the process runs): a process that serves requests while it aligns uses :class:`AlignerProcess`.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
+import multiprocessing
 import re
 from dataclasses import dataclass
 
@@ -95,3 +100,23 @@ def run_alignment(decoder, words: list[str], pcm: bytes):
 def bilabial_segments(phones: list[PhoneSegment]) -> list[PhoneSegment]:
     """The /p b m/ segments of an alignment."""
     return [p for p in phones if p.phone in BILABIALS]
+
+
+class AlignerProcess:
+    """:func:`align_phones` in a child process of its own (spawned, one decode at a time), so that the
+    caller's other threads -- an API's event loop -- keep running while pocketsphinx holds the child's
+    GIL. Call it as :func:`align_phones`; :meth:`close` it at shutdown."""
+
+    def __init__(self) -> None:
+        self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1,
+                                                            mp_context=multiprocessing.get_context("spawn"))
+
+    def __call__(self, audio: np.ndarray, transcript: str) -> list[PhoneSegment]:
+        return self._pool.submit(align_phones, np.asarray(audio, np.float32), transcript).result()
+
+    def warm(self) -> concurrent.futures.Future:
+        """Start the child and load pocketsphinx's models in it (an alignment of a short silence)."""
+        return self._pool.submit(align_phones, np.zeros(1600, np.float32), "a")
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
