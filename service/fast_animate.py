@@ -69,7 +69,7 @@ class FastAnimator:
             from worker import warm
 
             self.ctx.aligner = AlignerProcess()
-            self.ctx.aligner.warm()
+            threading.Thread(target=self.ctx.aligner.warm, name="psfa-aligner-warm", daemon=True).start()
             warm.start(self.ctx)
 
     def stop(self) -> None:

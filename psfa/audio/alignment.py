@@ -9,10 +9,13 @@ the process runs): a process that serves requests while it aligns uses :class:`A
 
 from __future__ import annotations
 
-import concurrent.futures
 import logging
-import multiprocessing
+import os
+import pickle
 import re
+import subprocess
+import sys
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,20 +106,73 @@ def bilabial_segments(phones: list[PhoneSegment]) -> list[PhoneSegment]:
 
 
 class AlignerProcess:
-    """:func:`align_phones` in a child process of its own (spawned, one decode at a time), so that the
+    """:func:`align_phones` in a child process of its own (``python -m psfa.audio.alignment``: numpy and
+    pocketsphinx, about 80 MiB, none of the caller's modules), one decode at a time, so that the
     caller's other threads -- an API's event loop -- keep running while pocketsphinx holds the child's
-    GIL. Call it as :func:`align_phones`; :meth:`close` it at shutdown."""
+    GIL. Call it as :func:`align_phones`; a child that died is started again on the next call;
+    :meth:`close` it at shutdown. Requests and answers are pickles over the child's stdin and a pipe."""
 
     def __init__(self) -> None:
-        self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1,
-                                                            mp_context=multiprocessing.get_context("spawn"))
+        self._lock = threading.Lock()
+        self._proc: subprocess.Popen | None = None
+
+    def _child(self) -> subprocess.Popen:
+        if self._proc is None or self._proc.poll() is not None:
+            self._proc = subprocess.Popen([sys.executable, "-m", "psfa.audio.alignment"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE)
+        return self._proc
 
     def __call__(self, audio: np.ndarray, transcript: str) -> list[PhoneSegment]:
-        return self._pool.submit(align_phones, np.asarray(audio, np.float32), transcript).result()
+        with self._lock:
+            proc = self._child()
+            assert proc.stdin is not None and proc.stdout is not None
+            try:
+                pickle.dump((np.asarray(audio, np.float32), transcript), proc.stdin)
+                proc.stdin.flush()
+                ok, value = pickle.load(proc.stdout)
+            except (OSError, EOFError, pickle.UnpicklingError) as e:
+                proc.kill()
+                raise RuntimeError(f"the alignment process failed: {e}") from e
+        if not ok:
+            raise RuntimeError(f"alignment failed in its process: {value}")
+        return value
 
-    def warm(self) -> concurrent.futures.Future:
+    def warm(self) -> None:
         """Start the child and load pocketsphinx's models in it (an alignment of a short silence)."""
-        return self._pool.submit(align_phones, np.zeros(1600, np.float32), "a")
+        self(np.zeros(1600, np.float32), "a")
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        with self._lock:
+            if self._proc is not None and self._proc.poll() is None:
+                assert self._proc.stdin is not None
+                self._proc.stdin.close()  # the child's loop ends at end of input
+                try:
+                    self._proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    self._proc.kill()
+            self._proc = None
+
+
+def _serve(requests, answers) -> None:
+    """The child's loop: ``(audio, transcript)`` pickles in, ``(True, phones)`` or ``(False, message)`` out."""
+    while True:
+        try:
+            audio, transcript = pickle.load(requests)
+        except EOFError:
+            return
+        try:
+            answer: tuple = (True, align_phones(audio, transcript))
+        except (RuntimeError, ValueError, OSError) as e:  # the caller raises it; the child serves on
+            answer = (False, f"{type(e).__name__}: {e}")
+        pickle.dump(answer, answers)
+        answers.flush()
+
+
+if __name__ == "__main__":
+    # answers go out on a copy of stdout; fd 1 itself goes to stderr, so that nothing the libraries
+    # print can land inside a pickle; the loop is the package module's (its PhoneSegment, not __main__'s)
+    from psfa.audio import alignment
+
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    alignment._serve(sys.stdin.buffer, out)

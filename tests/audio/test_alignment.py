@@ -37,7 +37,7 @@ def test_the_aligner_process_gives_the_same_phones_and_leaves_the_callers_thread
     audio = np.tile(render_sentence(text, Subject(id="S02"), seed=1).audio, 2)
     aligner = AlignerProcess()
     try:
-        aligner.warm().result(timeout=120)
+        aligner.warm()
         gaps: list[float] = []
         done = threading.Event()
 
@@ -60,3 +60,23 @@ def test_the_aligner_process_gives_the_same_phones_and_leaves_the_callers_thread
         aligner.close()
     assert phones == align_phones(audio, text + " " + text) and len(phones) > 40
     assert max(gaps) < 0.3, f"the caller's thread stalled {max(gaps):.2f} s"
+
+
+def test_the_aligner_process_survives_its_child_dying():
+    """A child that died (killed, out of memory) fails the call in flight with a clear error at most,
+    and the next call starts a new one."""
+    from psfa.audio.alignment import AlignerProcess, align_phones
+    from psfa.data.synth import Subject, render_sentence
+
+    r = render_sentence("Bring me the blue paper.", Subject(id="S01"), seed=0)
+    aligner = AlignerProcess()
+    try:
+        first = aligner(r.audio, r.text)
+        child = aligner._child()
+        child.kill()
+        child.wait(10)
+        assert aligner(r.audio, r.text) == first == align_phones(r.audio, r.text)
+        assert aligner._child().pid != child.pid
+    finally:
+        aligner.close()
+    assert child.returncode is not None
