@@ -138,8 +138,12 @@ class AlignerProcess:
         return value
 
     def warm(self) -> None:
-        """Start the child and load pocketsphinx's models in it (an alignment of a short silence)."""
-        self(np.zeros(1600, np.float32), "a")
+        """Start the child and load pocketsphinx's models in it (an alignment of a short silence); a
+        failure is logged (the first real call reports it to its caller)."""
+        try:
+            self(np.zeros(1600, np.float32), "a")
+        except RuntimeError as e:
+            log.warning("the alignment process did not warm up: %s", e)
 
     def close(self) -> None:
         with self._lock:
