@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SYSSTAMP := $(VENV)/.system-packages
-APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 ffmpeg chromium nodejs
+APT_PACKAGES := libegl1 libgl1 libgl1-mesa-dri espeak-ng libespeak-ng1 flite ffmpeg chromium nodejs
 NODE_TOOLS := tools/node_modules/.installed
 
 .PHONY: up test test-fast lint install system-packages clean openapi
@@ -27,7 +27,7 @@ lint: $(STAMP)
 
 install: $(SYSSTAMP) $(STAMP) $(NODE_TOOLS)
 
-# System libraries: EGL/Mesa for offscreen rendering, espeak-ng for synthetic speech, chromium for
+# System libraries: EGL/Mesa for offscreen rendering, espeak-ng and flite for synthetic speech, chromium for
 # the dashboard tests, node (npm) for three.js and the glTF validator. Installed only when running as
 # root and something is missing.
 $(SYSSTAMP):

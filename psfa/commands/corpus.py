@@ -14,10 +14,12 @@ from psfa.progress import progress_bar
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("corpus", help="synthetic corpus and corpus folders")
     csub = p.add_subparsers(dest="corpus_command", metavar="ACTION")
-    s = csub.add_parser("synth", help="synthesize a multi-subject corpus (espeak-ng speech + procedural motion)")
+    s = csub.add_parser("synth", help="synthesize a multi-subject corpus (espeak-ng or Flite speech + procedural motion)")
     s.add_argument("--subjects", type=int, default=12, help="number of subjects (default 12)")
     s.add_argument("--sentences", type=int, default=40, help="sentences per subject (default 40)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--engine", choices=("espeak", "mixed", "flite"), default="espeak",
+                   help="speech engine: espeak-ng (default), Flite for every second subject (mixed), or Flite")
     s.add_argument("--out", type=Path, required=True, help="new folder to write")
     s.set_defaults(func=run_synth)
     v = csub.add_parser("vocaset", help="convert a VOCASET folder (release layout) into a corpus")
@@ -60,7 +62,8 @@ def run_synth(args: argparse.Namespace) -> int:
     try:
         with progress_bar("synth") as progress:
             corpus = synthesize_corpus(args.out, SynthConfig(subjects=args.subjects, sentences=args.sentences,
-                                                             seed=args.seed), progress=progress)
+                                                             seed=args.seed, engine=args.engine),
+                                         progress=progress)
     except CorpusError as exc:
         raise UserError(str(exc)) from exc
     sys.stdout.write(f"wrote {len(corpus)} clips ({corpus.minutes:.1f} min) to {corpus.root}\n")

@@ -1,9 +1,11 @@
-"""The synthetic multi-subject corpus: espeak-ng speech + procedural facial motion per style.
+"""The synthetic multi-subject corpus: synthetic speech + procedural facial motion per style.
 
-Every subject has a :class:`Subject` profile: an espeak-ng :class:`~psfa.audio.espeak.Voice` (voice
-variant, pitch, range, rate) and a motion :class:`~psfa.data.articulation.Style`. A clip is one sentence
-spoken by one subject: the audio and its exact phoneme timings come from libespeak-ng, the motion from
-:func:`psfa.data.articulation.articulate`. Content (which visemes, when) follows the phonemes and is
+Every subject has a :class:`Subject` profile: a voice and a motion
+:class:`~psfa.data.articulation.Style`. The voice is an espeak-ng :class:`~psfa.audio.espeak.Voice`
+(variant, pitch, range, rate) or, with ``SynthConfig.engine`` ``"mixed"`` or ``"flite"``, a
+:class:`~psfa.audio.flite.FliteVoice` (a voice built from one real speaker's recordings). A clip is
+one sentence spoken by one subject: the audio and its exact phoneme timings come from the speech
+engine, the motion from :func:`psfa.data.articulation.articulate`. Content (which visemes, when) follows the phonemes and is
 the same in every style; the style changes how.
 
 Because motion is a function of (phoneme timings, style, seed), the exact ground truth of a style swap
@@ -22,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.audio import espeak, flite
 from psfa.audio.decode import resample_audio
-from psfa.audio.espeak import Utterance, Voice, synth, synth_many
+from psfa.audio.espeak import Utterance, Voice
 from psfa.data.articulation import FaceRig, Style, articulate, rig_for
 from psfa.data.clip import FPS, SAMPLE_RATE, Clip
 from psfa.data.corpus import Corpus, CorpusError
@@ -38,6 +41,11 @@ SAMPLES_PER_FRAME = int(SAMPLE_RATE / FPS)  # 640
 
 _VOICE_VARIANTS = ("m1", "m2", "m3", "m4", "m5", "m6", "m7", "f1", "f2", "f3", "f4", "f5")
 _VOICE_BASES = ("en-us", "en-us", "en-us", "en")
+#: Speech engines of :class:`SynthConfig`: espeak-ng for every subject, every other subject, or none.
+ENGINES = ("espeak", "mixed", "flite")
+_FLITE_FEMALE = frozenset({"slt"})
+
+AnyVoice = Voice | flite.FliteVoice
 
 
 @dataclass(frozen=True)
@@ -45,17 +53,23 @@ class Subject:
     """A synthetic subject: id, voice and speaking style."""
 
     id: str
-    voice: Voice = field(default_factory=Voice)
+    voice: AnyVoice = field(default_factory=Voice)
     style: Style = field(default_factory=Style)
 
     def to_dict(self) -> dict:
         v = self.voice
-        return {"id": self.id, "voice": {"name": v.name, "rate": v.rate, "pitch": v.pitch, "range": v.range,
-                                         "word_gap": v.word_gap}, "style": self.style.to_dict()}
+        if isinstance(v, flite.FliteVoice):
+            voice = {"engine": "flite", "name": v.name, "stretch": v.stretch, "f0_mean": v.f0_mean}
+        else:
+            voice = {"name": v.name, "rate": v.rate, "pitch": v.pitch, "range": v.range, "word_gap": v.word_gap}
+        return {"id": self.id, "voice": voice, "style": self.style.to_dict()}
 
     @classmethod
     def from_dict(cls, data: dict) -> Subject:
-        return cls(id=data["id"], voice=Voice(**data["voice"]), style=Style.from_dict(data["style"]))
+        fields = dict(data["voice"])
+        voice: AnyVoice = (flite.FliteVoice(**fields) if fields.pop("engine", "espeak") == "flite"
+                           else Voice(**fields))
+        return cls(id=data["id"], voice=voice, style=Style.from_dict(data["style"]))
 
 
 def random_subject(subject_id: str, rng: np.random.Generator, index: int = 0) -> Subject:
@@ -67,6 +81,25 @@ def random_subject(subject_id: str, rng: np.random.Generator, index: int = 0) ->
                   pitch=int(rng.integers(45, 80) if female else rng.integers(25, 60)),
                   range=int(rng.integers(30, 80)), word_gap=int(rng.integers(0, 3)))
     return Subject(id=subject_id, voice=voice, style=Style.random(rng))
+
+
+def random_flite_subject(subject_id: str, rng: np.random.Generator, index: int = 0) -> Subject:
+    """A subject with a Flite voice (cycling with ``index``), a random rate and pitch, and a style."""
+    name = flite.VOICES[index % len(flite.VOICES)]
+    female = name in _FLITE_FEMALE
+    voice = flite.FliteVoice(name=name, stretch=round(float(rng.uniform(0.87, 1.17)), 3),
+                             f0_mean=int(rng.integers(160, 240) if female else rng.integers(90, 150)))
+    return Subject(id=subject_id, voice=voice, style=Style.random(rng))
+
+
+def speak_many(items: list[tuple[str, AnyVoice]], workers: int | None = None) -> list[Utterance]:
+    """Speak ``(text, voice)`` pairs with each voice's engine; results in input order."""
+    out: list[Utterance | None] = [None] * len(items)
+    for engine, kind in ((espeak, Voice), (flite, flite.FliteVoice)):
+        picked = [k for k, (_, v) in enumerate(items) if isinstance(v, kind)]
+        for k, utt in zip(picked, engine.synth_many([items[k] for k in picked], workers=workers)):
+            out[k] = utt
+    return [u for u in out if u is not None]
 
 
 @dataclass
@@ -92,9 +125,9 @@ def render_sentence(text: str, subject: Subject, seed: int = 0, rig: FaceRig | N
 
     The audio is resampled to 16 kHz and padded with silence to a whole number of 25 fps frames.
     Deterministic: the same arguments give the same arrays. ``utterance`` (from
-    :func:`psfa.audio.espeak.synth_many` of the same text and voice) skips the synthesis.
+    :func:`speak_many` of the same text and voice) skips the synthesis.
     """
-    utt = utterance if utterance is not None else synth(text, subject.voice)
+    utt = utterance if utterance is not None else speak_many([(text, subject.voice)])[0]
     audio = resample_audio(utt.audio, utt.sample_rate, SAMPLE_RATE)
     frames = max(1, -(-audio.size // SAMPLES_PER_FRAME))
     padded = np.zeros(frames * SAMPLES_PER_FRAME, np.float32)
@@ -154,13 +187,26 @@ class SynthConfig:
     seed: int = 0
     topology: str = DEFAULT_TOPOLOGY
     workers: int | None = None  # speech synthesis processes (default: all CPUs); no effect on results
+    engine: str = "espeak"  # one of ENGINES: "mixed" gives every second subject (S02, S04, ...) a Flite voice
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ValueError(f"unknown speech engine {self.engine!r}; choose one of {', '.join(ENGINES)}")
 
 
 def make_subjects(cfg: SynthConfig) -> list[Subject]:
+    """The corpus's subjects. With ``engine="espeak"`` exactly those of earlier versions (same seeds)."""
     rng = np.random.default_rng([cfg.seed, 1])
     order = rng.permutation(len(_VOICE_VARIANTS))
-    return [random_subject(f"S{k + 1:02d}", rng, int(order[k % len(order)]) + k // len(order))
-            for k in range(cfg.subjects)]
+    subjects = [random_subject(f"S{k + 1:02d}", rng, int(order[k % len(order)]) + k // len(order))
+                for k in range(cfg.subjects)]
+    if cfg.engine == "espeak":
+        return subjects
+    frng = np.random.default_rng([cfg.seed, 4])
+    flite_at = range(cfg.subjects) if cfg.engine == "flite" else range(1, cfg.subjects, 2)
+    for n, k in enumerate(flite_at):
+        subjects[k] = random_flite_subject(subjects[k].id, frng, n)
+    return subjects
 
 
 def clip_seed(corpus_seed: int, subject_index: int, sentence_index: int) -> int:
@@ -178,14 +224,14 @@ def synthesize_corpus(out_dir: Path | str, config: SynthConfig = SynthConfig(),
     rig = rig_for(config.topology)
     meta = {"generator": "psfa.data.synth", "version": GENERATOR_VERSION,
             "config": {"subjects": config.subjects, "sentences": config.sentences, "seed": config.seed,
-                       "topology": config.topology},
+                       "topology": config.topology, "engine": config.engine},
             "subjects": [s.to_dict() for s in subjects]}
     corpus = Corpus.create(out_dir, config.topology, meta=meta)
     t0 = time.perf_counter()
     jobs = [(si, idx) for si, ids in enumerate(assignment) for idx in ids]
     if progress:
         progress("speech", 0.0)
-    utterances = synth_many([(SENTENCES[idx], subjects[si].voice) for si, idx in jobs], workers=config.workers)
+    utterances = speak_many([(SENTENCES[idx], subjects[si].voice) for si, idx in jobs], workers=config.workers)
     if progress:
         progress("speech", 1.0)
 

@@ -3,12 +3,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from psfa.audio.espeak import Voice
+from psfa.audio.flite import FliteVoice
 from psfa.data.articulation import Style, rig_for
 from psfa.data.synth import (
     Subject,
     SynthConfig,
     assign_sentences,
     corpus_subjects,
+    make_subjects,
     random_subject,
     render_sentence,
     restyle,
@@ -135,3 +138,31 @@ def test_sentence_pool() -> None:
     assert len(set(normalised)) == len(SENTENCES) >= 100  # distinct even after normalisation (pairing key)
     words = [len(s.split()) for s in SENTENCES]
     assert min(words) >= 4 and max(words) <= 14
+
+
+def test_mixed_engine_gives_every_second_subject_a_flite_voice_and_keeps_the_others() -> None:
+    espeak_only = make_subjects(SynthConfig(subjects=6, seed=3))
+    mixed = make_subjects(SynthConfig(subjects=6, seed=3, engine="mixed"))
+    assert [type(s.voice) for s in mixed] == [Voice, FliteVoice] * 3
+    assert [mixed[k] for k in (0, 2, 4)] == [espeak_only[k] for k in (0, 2, 4)]  # old corpora unchanged
+    assert len({s.voice.name for s in mixed if isinstance(s.voice, FliteVoice)}) == 3
+    every = make_subjects(SynthConfig(subjects=4, seed=3, engine="flite"))
+    assert all(isinstance(s.voice, FliteVoice) for s in every)
+    assert [Subject.from_dict(s.to_dict()) for s in mixed] == mixed
+    with pytest.raises(ValueError, match="unknown speech engine"):
+        SynthConfig(engine="festival")
+
+
+def test_flite_subject_closes_lips_on_bilabials_and_its_corpus_restyles(tmp_path) -> None:
+    topo = get_topology()
+    r = render_sentence(TEXT, Subject("f", voice=FliteVoice("awb", stretch=1.1)), seed=1)
+    frames = _bilabial_frames(r.phonemes)
+    assert len(frames) >= 6 and r.audio.size == r.displacements.shape[0] * 640
+    gap = topo.lip_gap(topo.template[None] + r.displacements)
+    assert gap[frames].max() < 1.0 and gap.max() > 5.0
+    corpus = synthesize_corpus(tmp_path / "c", SynthConfig(subjects=2, sentences=2, seed=0, engine="mixed"))
+    subjects = corpus_subjects(corpus)
+    assert isinstance(subjects["S02"].voice, FliteVoice) and isinstance(subjects["S01"].voice, Voice)
+    clip = next(c for c in corpus if c.subject == "S02")
+    assert clip.meta["voice"]["engine"] == "flite"
+    np.testing.assert_allclose(restyle(clip, subjects["S02"].style), clip.displacements, atol=1e-5)
