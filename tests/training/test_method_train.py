@@ -141,3 +141,18 @@ def test_an_annealed_fine_tune_steps_its_lr_down_to_the_end(synth_corpus, tmp_pa
     seen.clear()
     train(get_preset("tiny", max_steps=3, epochs=3), [synth_corpus], tmp_path / "b", threads=1)
     assert seen == pytest.approx([get_preset("tiny").lr] * 3)
+
+
+def test_the_model_card_names_the_speech_engine_of_a_synthetic_corpus():
+    from psfa.training.card import model_card
+
+    def card(config: dict) -> str:
+        src = {"corpus": "synth", "clips": 2, "minutes": 0.1, "generator": {"generator": "psfa.data.synth",
+                                                                            "config": config}}
+        return model_card({"preset": "base", "sources": [src]})
+
+    old = card({"subjects": 12, "sentences": 20, "seed": 0})  # a corpus made before the engine setting
+    assert "(espeak-ng speech, procedural motion" in old and "Flite" not in old
+    mixed = card({"subjects": 12, "sentences": 20, "seed": 0, "engine": "mixed"})
+    assert "espeak-ng and CMU Flite speech" in mixed and "CMU ARCTIC" in mixed and "engine mixed" in mixed
+    assert "(CMU Flite speech" in card({"subjects": 2, "engine": "flite"})
