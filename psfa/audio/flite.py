@@ -30,6 +30,8 @@ from psfa.errors import UserError
 
 #: Voices of Debian's flite 2.2 with a 16 kHz output (``kal`` is 8 kHz, ``awb_time`` says the time).
 VOICES = ("slt", "rms", "awb", "kal16")
+#: Of :data:`VOICES`, those recorded by a female speaker.
+FEMALE = frozenset({"slt"})
 
 #: CMU ARPAbet (Flite's phone set) -> espeak-ng mnemonic of the same sound.
 TO_ESPEAK = {

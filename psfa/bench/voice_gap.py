@@ -21,6 +21,7 @@ import torch
 
 from psfa.audio.features import get_featurizer
 from psfa.data.corpus import Corpus
+from psfa.data.features import corpus_features
 
 log = logging.getLogger(__name__)
 
@@ -29,9 +30,9 @@ BLOCKS = {"logmel": slice(0, 40), "speechemb": slice(40, None), "both": slice(No
 
 
 def clip_features(corpus: Corpus, featurizer: str = "logmel+speechemb") -> list[np.ndarray]:
-    """Per clip ``(T, D)`` features of the clip's audio."""
+    """Per clip ``(T, D)`` features, from the corpus's feature cache (the one training fills)."""
     feat = get_featurizer(featurizer)
-    return [np.asarray(feat(clip.audio), np.float32) for clip in corpus]
+    return [corpus_features(corpus, info.id, feat) for info in corpus.infos]
 
 
 def separability(real: list[np.ndarray], synthetic: list[np.ndarray], rng: np.random.Generator,

@@ -43,7 +43,6 @@ _VOICE_VARIANTS = ("m1", "m2", "m3", "m4", "m5", "m6", "m7", "f1", "f2", "f3", "
 _VOICE_BASES = ("en-us", "en-us", "en-us", "en")
 #: Speech engines of :class:`SynthConfig`: espeak-ng for every subject, every other subject, or none.
 ENGINES = ("espeak", "mixed", "flite")
-_FLITE_FEMALE = frozenset({"slt"})
 
 AnyVoice = Voice | flite.FliteVoice
 
@@ -86,7 +85,7 @@ def random_subject(subject_id: str, rng: np.random.Generator, index: int = 0) ->
 def random_flite_subject(subject_id: str, rng: np.random.Generator, index: int = 0) -> Subject:
     """A subject with a Flite voice (cycling with ``index``), a random rate and pitch, and a style."""
     name = flite.VOICES[index % len(flite.VOICES)]
-    female = name in _FLITE_FEMALE
+    female = name in flite.FEMALE
     voice = flite.FliteVoice(name=name, stretch=round(float(rng.uniform(0.87, 1.17)), 3),
                              f0_mean=int(rng.integers(160, 240) if female else rng.integers(90, 150)))
     return Subject(id=subject_id, voice=voice, style=Style.random(rng))
@@ -94,12 +93,11 @@ def random_flite_subject(subject_id: str, rng: np.random.Generator, index: int =
 
 def speak_many(items: list[tuple[str, AnyVoice]], workers: int | None = None) -> list[Utterance]:
     """Speak ``(text, voice)`` pairs with each voice's engine; results in input order."""
-    out: list[Utterance | None] = [None] * len(items)
+    out: dict[int, Utterance] = {}
     for engine, kind in ((espeak, Voice), (flite, flite.FliteVoice)):
         picked = [k for k, (_, v) in enumerate(items) if isinstance(v, kind)]
-        for k, utt in zip(picked, engine.synth_many([items[k] for k in picked], workers=workers)):
-            out[k] = utt
-    return [u for u in out if u is not None]
+        out.update(zip(picked, engine.synth_many([items[k] for k in picked], workers=workers)))
+    return [out[k] for k in range(len(items))]
 
 
 @dataclass
