@@ -41,9 +41,7 @@ from psfa.audio.augment import add_noise
 from psfa.audio.features import get_featurizer
 from psfa.bench import metrics as M
 from psfa.bench import plots
-from psfa.bench.machine import markdown_header
 from psfa.bench.real import Source, concat_recordings, load_source
-from psfa.bench.report import table
 from psfa.errors import UserError
 from psfa.export.animation import Animation
 from psfa.inference.generate import audio_to_windows, generate
@@ -126,19 +124,26 @@ class _Validation:
     keep: np.ndarray
 
 
+def _scored_clip(rec: Recording, topology, reference) -> _Validation:
+    """One clip to score, with bilabial spans; its own A/V offset is estimated with ``reference`` (one
+    model for every base, so all bases hear the same audio) and corrected when trusted, as the enroll
+    job does for its training clip; the spans are aligned on the corrected audio (video time)."""
+    fixed, est = correct_offset(rec, reference) if reference is not None else (rec, None)
+    phones = align_phones(fixed.audio, rec.transcript) if rec.transcript else []
+    spans = [p.frames(rec.fps, rec.num_frames) for p in bilabial_segments(phones)]
+    return _Validation(rec, np.asarray(fixed.audio, np.float32), est.to_dict() if est else {}, spans,
+                       M.lip_gap(rec.displacements, rec.identity, topology), rec.confidence > 0)
+
+
 def _validation(person: ProtocolPerson, cache: Path, topology, reference) -> list[_Validation]:
-    """Validation clips with bilabial spans; each clip's own A/V offset is estimated with ``reference``
-    (one model for every base, so all bases hear the same audio) and corrected when trusted, as the
-    enroll job does for its training clip; the spans are aligned on the corrected audio (video time)."""
-    out = []
-    for src in person.val:
-        rec = load_source(src, cache)
-        fixed, est = correct_offset(rec, reference) if reference is not None else (rec, None)
-        phones = align_phones(fixed.audio, rec.transcript) if rec.transcript else []
-        spans = [p.frames(rec.fps, rec.num_frames) for p in bilabial_segments(phones)]
-        out.append(_Validation(rec, np.asarray(fixed.audio, np.float32), est.to_dict() if est else {}, spans,
-                               M.lip_gap(rec.displacements, rec.identity, topology), rec.confidence > 0))
-    return out
+    """The person's validation clips (another session or take)."""
+    return [_scored_clip(load_source(src, cache), topology, reference) for src in person.val]
+
+
+def _training_fit(person: ProtocolPerson, cache: Path, topology, reference) -> _Validation:
+    """The person's own enrollment video, scored like a validation clip: the in-sample fit, which tells
+    a fine-tune that cannot fit its own data from one that fits it and does not carry to another session."""
+    return _scored_clip(concat_recordings([load_source(s, cache) for s in person.train]), topology, reference)
 
 
 def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
@@ -225,6 +230,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
     topology = None
     reference = _offset_reference(cfg)
     vals: dict[str, list[_Validation]] = {}
+    fits: dict[str, _Validation] = {}
     enrolled: dict[str, dict[str, tuple]] = {}
     total = len(bases) * len(persons)
     step = 0
@@ -237,6 +243,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
             topology = topology or ck.topology
             if person.subject_id not in vals:
                 vals[person.subject_id] = _validation(person, cache, topology, reference)
+                fits[person.subject_id] = _training_fit(person, cache, topology, reference)
             enrolled[bname][person.subject_id] = (ck, style, info)
     rng = np.random.default_rng(0)
     assert topology is not None  # set by the first enrolment
@@ -255,6 +262,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
             clean, preds = _score_all(ck, feat, style, v, topology, None, rng, breakdown=True, closures=tc)
             raw, _ = _score_all(ck, feat, style, v, topology, None, rng, raw=True, closures=tc)
             noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng, closures=tc)
+            fit, _ = _score_all(ck, feat, style, [fits[person.subject_id]], topology, None, rng, closures=tc)
             thr = M.closure_threshold([x.gt_gap for x in v], [x.spans for x in v])
             closure = M.closure_metrics([M.lip_gap(p, x.rec.identity, topology) for p, x in zip(preds, v)],
                                         [x.gt_gap for x in v], [x.spans for x in v], thr.threshold_mm)
@@ -265,7 +273,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                                            closures=tc)[0]["avd_l"]
             other_mean = float(np.mean(list(others.values()))) if others else float("nan")
             entry["bases"][bname] = {
-                "enroll": info, "featurizer": ck.featurizer, "clean": clean, "raw": raw, "noisy": noisy,
+                "enroll": info, "featurizer": ck.featurizer, "clean": clean, "raw": raw, "noisy": noisy, "fit": fit,
                 "noisy_avd_l_change": noisy["avd_l"] / max(clean["avd_l"], 1e-9) - 1.0,
                 "closure": closure.to_dict(), "closure_threshold": thr.to_dict(),
                 "other_styles_avd_l": others, "own_style_gain": other_mean / max(clean["avd_l"], 1e-9) - 1.0,
@@ -281,16 +289,18 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         results["by_base"][bname] = {
             k: float(np.mean([r["clean"][k] for r in rows])) for k in ("ratio_l", "gap_corr", "gap_corr_best", "amp_ratio")}
         results["by_base"][bname]["own_style_gain"] = float(np.mean([r["own_style_gain"] for r in rows]))
-        results["by_base"][bname]["closure_recall"] = _finite_mean([r["closure"]["recall"] for r in rows])
-        results["by_base"][bname]["false_closures"] = _finite_mean([r["closure"]["false_closure_rate"] for r in rows])
-        results["by_base"][bname]["closure_gap_mm"] = _finite_mean([r["closure"]["gap_error_mm"] for r in rows])
+        results["by_base"][bname]["closure_recall"] = finite_mean([r["closure"]["recall"] for r in rows])
+        results["by_base"][bname]["false_closures"] = finite_mean([r["closure"]["false_closure_rate"] for r in rows])
+        results["by_base"][bname]["closure_gap_mm"] = finite_mean([r["closure"]["gap_error_mm"] for r in rows])
         results["by_base"][bname]["noisy_avd_l_change"] = float(np.mean([r["noisy_avd_l_change"] for r in rows]))
+        results["by_base"][bname]["fit"] = {k: float(np.mean([r["fit"][k] for r in rows]))
+                                             for k in ("ratio_l", "gap_corr", "amp_ratio")}
         results["by_base"][bname]["breakdown"] = {
             k: float(np.mean([r["clean"]["breakdown"][k] for r in rows])) for k in rows[0]["clean"]["breakdown"]}
     return results
 
 
-def _finite_mean(values) -> float:
+def finite_mean(values) -> float:
     """Mean of the finite values (None and NaN are persons without the figure); NaN when none is."""
     kept = [float(v) for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(kept)) if kept else float("nan")
@@ -317,172 +327,3 @@ def _plots(person: ProtocolPerson, val: _Validation, curves: dict[str, np.ndarra
     except Exception as exc:  # noqa: BLE001 - rendering needs EGL; the numbers do not
         log.warning("side-by-side video not rendered: %s", exc)
     return files
-
-
-def enroll_markdown(results: dict) -> str:
-    """The report: one table per base, the targets of the quality issue beside each column."""
-    lines = ["# Quality through the enroll job (cross-session, leave-person-out)", "",
-             markdown_header(results["machine"]), "",
-             f"Run: {results['seconds']:.0f} s; bases: " + ", ".join(f"`{k}` = {v}" for k, v in results["bases"].items()),
-             "", "Every person is outside the base models' training corpora. `ratio` = AVD-L / AVD-L of a static "
-             "neutral face (lower is better, 1 = no better than not moving); `corr` = inner-lip gap correlation "
-             "(best within +-5 frames in brackets); `amp` = std of predicted / tracked gap; closures on /p b m/ "
-             "from forced alignment; `own` = AVD-L gain of the person's own enrolled model and style over the other "
-             "persons'; `closure gap` = mean |predicted - tracked| minimum inner-lip gap over the /p b m/ segments; "
-             "`10 dB` = AVD-L change with white noise at 10 dB SNR; `A/V offset` = the training clip's "
-             "audio delay estimated by the enroll job (applied when trusted); `val A/V` = the same estimate for the "
-             "validation clip (by the shipped base, for every base alike), applied before scoring; `ratio raw` = "
-             "the ratio with the validation audio as recorded.", ""]
-    for note in results.get("notes", []):
-        lines.append(f"- {note}")
-    for bname in results["bases"]:
-        lines += ["", f"## Base `{bname}`", ""]
-        rows = []
-        for p in results["persons"]:
-            b = p["bases"][bname]
-            c = b["clean"]
-            off = b["enroll"].get("av_offset") or {}
-            offset = (f"{off['delay_ms']:+.0f}" + (" applied" if off.get("applied") else "")) if off else "-"
-            voff = (p.get("val_offset") or [{}])[0]
-            val_offset = (f"{voff['delay_ms']:+.0f}" + (" applied" if voff.get("applied") else "")) if voff else "-"
-            r = b.get("raw") or c
-            rows.append([p["name"], p["kind"], b["enroll"].get("steps"), offset, val_offset, c["avd_l"], c["static_l"],
-                         c["ratio_l"], r["ratio_l"],
-                         f"{c['gap_corr']:.2f} ({c['gap_corr_best']:.2f})", c["amp_ratio"], b["closure"]["recall"],
-                         b["closure"]["false_closure_rate"], b["closure"].get("gap_error_mm"), f"{100 * b['own_style_gain']:.1f}%",
-                         f"{100 * b['noisy_avd_l_change']:+.1f}%"])
-        lines.append(table(["person", "validation", "steps", "train A/V ms", "val A/V ms", "AVD-L mm", "static mm", "ratio", "ratio raw", "corr", "amp",
-                            "closure recall", "false closures", "closure gap mm", "own", "10 dB"], rows))
-        s = results["by_base"][bname]
-        lines += ["", f"Mean over persons: ratio {s['ratio_l']:.3f} (target <= 0.75), corr {s['gap_corr']:.2f} "
-                  f"(best-lag {s['gap_corr_best']:.2f}; target >= 0.6), amp {s['amp_ratio']:.2f} (target 0.7-1.3), "
-                  f"closure recall {s['closure_recall']:.2f} (>= 0.8), false closures {s['false_closures']:.2f} "
-                  f"(<= 0.1), closure gap error {s.get('closure_gap_mm', float('nan')):.2f} mm, own-style gain "
-                  f"{100 * s['own_style_gain']:.1f}% (>= 3%), 10 dB "
-                  f"{100 * s['noisy_avd_l_change']:+.1f}% (within 10%)."]
-        lines += _breakdown(results, bname)
-    if len(results["bases"]) > 1:
-        lines += _comparison(results)
-    files = sorted({f for p in results["persons"] for f in p.get("files", {}).values()})
-    lines += ["", "Files: " + ", ".join(f"`{f}`" for f in files) + " (side-by-side MP4s carry the clips' audio "
-              "and are not committed)."]
-    return "\n".join(lines) + "\n"
-
-
-def _breakdown(results: dict, bname: str) -> list[str]:
-    """Markdown: where the lip error comes from (:func:`psfa.bench.metrics.error_breakdown`), per person;
-    nothing for results written before it existed."""
-    rows = []
-    for p in results["persons"]:
-        b = p["bases"][bname]["clean"].get("breakdown")
-        if not b:
-            return []
-        smooth = [k for k in b if k.startswith("smooth_")]
-        rows.append([p["name"], b["as_is"], b["session_mean"], b["oracle_offset"], b["oracle_gain"], b["gain"]]
-                    + [b[k] for k in smooth])
-    m = results["by_base"][bname].get("breakdown") or {}
-    smooth = [k for k in m if k.startswith("smooth_")]
-    rows.append(["**mean**", m["as_is"], m["session_mean"], m["oracle_offset"], m["oracle_gain"], m["gain"]]
-                + [m[k] for k in smooth])
-    return ["", "Where the lip error comes from (static ratios; the oracles use the tracked truth: diagnostics, "
-            "not scores): `session mean` = a face that does not move, at the session's own mean pose; `oracle "
-            "offset` = the predicted motion moved onto that mean pose; `oracle gain` = that motion scaled by the "
-            "least-squares `gain`; `smooth s` = the prediction smoothed in time (Gaussian, s frames).", "",
-            table(["person", "as is", "session mean", "oracle offset", "oracle gain", "gain"]
-                  + [f"smooth {k.removeprefix('smooth_')}" for k in smooth], rows)]
-
-
-def _comparison(results: dict) -> list[str]:
-    """Markdown: the means of every base side by side, and each person's static ratio per base with its
-    change against the first base (the reference)."""
-    names = list(results["bases"])
-    ref = names[0]
-    keys = (("ratio_l", "{:.3f}"), ("gap_corr", "{:.2f}"), ("amp_ratio", "{:.2f}"), ("closure_recall", "{:.2f}"),
-            ("false_closures", "{:.2f}"), ("closure_gap_mm", "{:.2f}"))
-    means = [[f"`{b}`"] + [fmt.format(results["by_base"][b].get(k, float("nan"))) for k, fmt in keys]
-             + [f"{100 * results['by_base'][b]['own_style_gain']:.1f}%",
-                f"{100 * results['by_base'][b]['noisy_avd_l_change']:+.1f}%"] for b in names]
-    per_person = [[p["name"]] + [f"{p['bases'][b]['clean']['ratio_l']:.3f}"
-                                 + ("" if b == ref else f" ({p['bases'][b]['clean']['avd_l'] / max(p['bases'][ref]['clean']['avd_l'], 1e-9):.3f}x)")
-                                 for b in names] for p in results["persons"]]
-    return ["", "## All bases (means over persons)", "",
-            table(["base", "ratio", "corr", "amp", "closure recall", "false closures", "closure gap mm", "own", "10 dB"],
-                  means),
-            "", f"## Static ratio per person (in brackets: AVD-L against `{ref}`)", "",
-            table(["person"] + [f"`{b}`" for b in names], per_person)]
-
-
-def _label_by_schedule(part: dict) -> dict:
-    """``part`` with each base named after the run's schedule overrides too (``shipped max_steps=100``),
-    so runs of one base with different schedules can be merged side by side."""
-    if any(str(n).startswith("merged from ") for n in part.get("notes", [])):
-        return part  # a merge written before merges dropped their first run's config: labelled already
-    config = part.get("config") or {}
-    overrides = config.get("overrides") or []
-    words = [f"{k}={_short(v)}" for k, v in overrides]
-    if config.get("transcript_closures"):
-        words.append("transcript closures")
-    if not words:
-        return part
-    suffix = " ".join(words)
-    name = {b: f"{b} {suffix}" for b in part["bases"]}
-    persons = [dict(p, bases={name[b]: v for b, v in p["bases"].items()}) for p in part["persons"]]
-    return dict(part, bases={name[b]: v for b, v in part["bases"].items()},
-                by_base={name[b]: v for b, v in part["by_base"].items()}, persons=persons)
-
-
-def _short(value) -> str:
-    """An override's value for a label: lists and tuples joined by commas, the motion-loss weights as
-    ``lip25+closure5``, another config (``augment``) as ``on``, numbers as they are."""
-    if isinstance(value, dict):
-        if "lip_weight" in value and "closure_weight" in value:
-            return f"lip{value['lip_weight']:g}+closure{value['closure_weight']:g}"
-        return "on"
-    if isinstance(value, (list, tuple)):
-        return ",".join(map(str, value))
-    return str(value)
-
-
-def _keep_bases(part: dict, keep: set[str]) -> dict:
-    """``part`` (labelled) with only the bases named in ``keep``; their files go with them."""
-    persons = [dict(p, bases={b: v for b, v in p["bases"].items() if b in keep},
-                    files=p.get("files", {}) if set(p["bases"]) <= keep else {}) for p in part["persons"]]
-    return dict(part, bases={b: v for b, v in part["bases"].items() if b in keep},
-                by_base={b: v for b, v in part["by_base"].items() if b in keep}, persons=persons)
-
-
-def merge_results(parts: list[dict], keep: list[str] | None = None) -> dict:
-    """One results dict from runs of the same persons on different bases (e.g. one process per base,
-    side by side on one machine). Persons must match; bases must not repeat. ``keep``: only these
-    (labelled) bases, e.g. the reference base of a committed run merged beside new ones."""
-    labelled = list(map(_label_by_schedule, parts))
-    if keep:
-        labelled = [_keep_bases(p, set(keep)) for p in labelled]
-        missing = set(keep) - {b for p in labelled for b in p["bases"]}
-        if missing:
-            raise UserError(f"no run to merge has the base(s) {', '.join(sorted(missing))}")
-        labelled = [p for p in labelled if p["bases"]]
-    # the labels carry each run's overrides; one run's config would relabel the merge if merged again
-    out = {k: v for k, v in labelled[0].items() if k not in ("bases", "by_base", "persons", "config")}
-    out.update({"bases": {}, "by_base": {}, "persons": [dict(p, bases={}, files=dict(p.get("files", {})))
-                                                      for p in labelled[0]["persons"]]})
-    names = [p["subject"] for p in labelled[0]["persons"]]
-    for part in labelled:
-        if [p["subject"] for p in part["persons"]] != names:
-            raise UserError("the runs to merge do not cover the same persons in the same order")
-        clash = set(part["bases"]) & set(out["bases"])
-        if clash:
-            raise UserError(f"base names repeat across the runs: {', '.join(sorted(clash))}")
-        out["bases"].update(part["bases"])
-        out["by_base"].update(part["by_base"])
-        for mine, theirs in zip(out["persons"], part["persons"]):
-            mine["bases"].update(theirs["bases"])
-            mine["files"].update({f"{k}_{next(iter(part['bases']))}": v for k, v in theirs.get("files", {}).items()})
-    for bname, means in out["by_base"].items():  # runs from before the closure gap was averaged
-        if "closure_gap_mm" not in means:
-            means["closure_gap_mm"] = _finite_mean([p["bases"][bname]["closure"].get("gap_error_mm")
-                                                    for p in out["persons"]])
-    out["seconds"] = max(p.get("seconds", 0.0) for p in labelled)
-    out["notes"] = list(dict.fromkeys(n for p in labelled for n in p.get("notes", [])))
-    out["machine"] = labelled[0]["machine"]
-    return out

@@ -52,6 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--base", action="append", default=[], metavar="NAME=DIR",
                    help="with --enroll: a base model to enroll on (repeatable; default the shipped one)")
     q.add_argument("--persons", default=None, help="with --enroll: comma-separated protocol person names")
+    q.add_argument("--protocol", type=Path, default=None, metavar="FILE",
+                   help="with --enroll: another protocol file (default psfa/bench/data/enroll_protocol.json; "
+                        "enroll_length.json: one person enrolled on more and more of a video)")
     q.add_argument("--threads", type=int, default=None, help="with --enroll: torch threads while fine-tuning")
     q.add_argument("--merge", nargs="+", type=Path, default=[], metavar="DIR",
                    help="with --enroll: combine the results.json of runs on other bases (same persons) into --out")
@@ -196,7 +199,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     import time
 
     from psfa.audio.augment import AugmentConfig
-    from psfa.bench.enroll_protocol import EnrollProtocolConfig, enroll_markdown, load_protocol, run_enroll_protocol
+    from psfa.bench.enroll_protocol import PROTOCOL, EnrollProtocolConfig, load_protocol, run_enroll_protocol
+    from psfa.bench.enroll_report import enroll_markdown
     from psfa.bench.machine import describe
     from psfa.bench.report import write_markdown, write_results
     from psfa.pipeline import default_base_model
@@ -205,7 +209,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     if args.merge:
         import json
 
-        from psfa.bench.enroll_protocol import merge_results
+        from psfa.bench.enroll_report import merge_results
 
         try:
             parts = [json.loads((Path(d) / "results.json").read_text()) for d in args.merge]
@@ -227,7 +231,13 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
             raise UserError(f"--base wants NAME=DIR with a checkpoint folder, got {spec!r}")
         bases[name] = Path(folder)
     names = [n.strip() for n in args.persons.split(",")] if args.persons else None
-    persons, notes = load_protocol(data, names)
+    protocol = args.protocol or PROTOCOL
+    if not protocol.is_file() and (PROTOCOL.parent / protocol).is_file():  # a name in psfa/bench/data
+        protocol = PROTOCOL.parent / protocol
+    try:
+        persons, notes = load_protocol(data, names, path=protocol)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(f"cannot read the protocol {protocol}: {exc}") from exc
     if not persons:
         raise UserError("no protocol person has its videos in " + str(data))
     machine = describe()

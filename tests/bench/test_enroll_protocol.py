@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from psfa.bench import metrics as M
-from psfa.bench.enroll_protocol import EnrollProtocolConfig, enroll_markdown, load_protocol, run_enroll_protocol
+from psfa.bench.enroll_protocol import EnrollProtocolConfig, load_protocol, run_enroll_protocol
+from psfa.bench.enroll_report import enroll_markdown
 
 
 def test_motion_scores_against_a_static_face():
@@ -43,6 +44,32 @@ def test_the_protocol_file_names_real_clips(shared_data):
                 assert t.path != v.path or (t.end_s is not None and v.start_s >= t.end_s)
 
 
+def test_the_length_protocol_grows_one_training_part_and_keeps_its_validation(shared_data):
+    from psfa.bench.enroll_protocol import PROTOCOL
+
+    persons, notes = load_protocol(shared_data, path=PROTOCOL.with_name("enroll_length.json"))
+    assert not notes, notes
+    by_val: dict = {}
+    for p in persons:
+        (t,), (v,) = p.train, p.val
+        assert t.path != v.path or v.start_s >= t.end_s  # never validated on what it enrolled on
+        by_val.setdefault(v.label, []).append(t.end_s if t.end_s is not None else float("inf"))  # whole video
+    assert len(by_val) == 3 and all(len(ends) >= 2 and ends == sorted(ends) for ends in by_val.values())
+
+
+def test_a_bad_protocol_file_is_one_line_and_exit_2(tmp_path, capsys):
+    from psfa.cli import main
+
+    bad = tmp_path / "protocol.json"
+    bad.write_text("{not json")
+    for path in (bad, tmp_path / "missing.json"):
+        assert main(["bench", "quality", "--enroll", "--protocol", str(path), "--data", str(tmp_path),
+                     "--out", str(tmp_path / "out")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "protocol" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
 @pytest.mark.shared_data
 @pytest.mark.slow
 def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
@@ -66,6 +93,9 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
         parts = b["clean"]["breakdown"]
         assert parts["as_is"] == pytest.approx(b["clean"]["ratio_l"], rel=1e-4)
         assert parts["oracle_gain"] <= parts["oracle_offset"] + 1e-9
+        # train and validation are the same video here, so the in-sample fit is the validation score
+        assert b["fit"]["avd_l"] == pytest.approx(b["clean"]["avd_l"], rel=1e-5)
+        assert b["fit"]["gap_corr"] == pytest.approx(b["clean"]["gap_corr"], abs=1e-5)
     assert "val_offset" in res["persons"][0] and "raw" in res["persons"][0]["bases"]["shipped"]
     again = run_enroll_protocol({"shipped": default_base_model()}, persons[:1] + persons[1:], tmp_path / "work",
                                 tmp_path / "out2", EnrollProtocolConfig(preset="tiny", render_seconds=1.0,
@@ -75,7 +105,8 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
     res.update({"machine": {"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1,
                             "load_average_1m": 0.0}, "seconds": 1.0})
     text = enroll_markdown(res)
-    assert "Grid A" in text and "static" in text and "oracle gain" in text
+    assert "Grid A" in text and "static" in text and "oracle gain" in text and "In-sample fit" in text
+    assert res["by_base"]["shipped"]["fit"]["ratio_l"] == pytest.approx(res["by_base"]["shipped"]["ratio_l"], rel=1e-5)
 
 
 def _fake_run(base: str, persons=("a", "b")) -> dict:
@@ -93,7 +124,7 @@ def _fake_run(base: str, persons=("a", "b")) -> dict:
 
 
 def test_runs_on_two_bases_merge_into_one_comparison(tmp_path, capsys):
-    from psfa.bench.enroll_protocol import merge_results
+    from psfa.bench.enroll_report import merge_results
     from psfa.cli import main
     from psfa.errors import UserError
 
@@ -117,7 +148,7 @@ def test_runs_on_two_bases_merge_into_one_comparison(tmp_path, capsys):
 
 def test_merge_keeps_only_the_named_bases_of_earlier_runs(tmp_path):
     """A committed run's reference base merges beside a new run without its other bases."""
-    from psfa.bench.enroll_protocol import merge_results
+    from psfa.bench.enroll_report import merge_results
     from psfa.cli import main
     from psfa.errors import UserError
 
@@ -142,7 +173,7 @@ def test_merge_keeps_only_the_named_bases_of_earlier_runs(tmp_path):
 
 def test_schedule_runs_of_one_base_merge_under_their_overrides():
     """Runs of the same base with different step budgets are told apart by their overrides."""
-    from psfa.bench.enroll_protocol import merge_results
+    from psfa.bench.enroll_report import merge_results
 
     short, plain = _fake_run("shipped"), _fake_run("shipped")
     short["config"] = {"overrides": [["max_steps", 100], ["frozen", ["audio_encoder"]]]}
