@@ -69,6 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: comma-separated parameter-name prefixes kept at the base model's values "
                         "while fine-tuning, e.g. audio_encoder (schedule study)")
     q.add_argument("--lr", type=float, default=None, help="with --enroll: fine-tuning learning rate (schedule study)")
+    q.add_argument("--dropout", type=float, default=None, metavar="P",
+                   help="with --enroll: the fine-tune's drop probability on every dropout (the base network's: 0.1)")
     q.add_argument("--anneal-to", type=float, default=None, metavar="F",
                    help="with --enroll: lr multiplier reached at the last planned step, linearly (schedule study)")
     q.add_argument("--closure", type=float, default=None, metavar="W",
@@ -244,13 +246,15 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     repeat = (args.subject_repeat,) if args.subject_repeat else None
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
+    if args.dropout is not None and not 0.0 <= args.dropout < 1.0:
+        raise UserError(f"--dropout takes a probability within [0, 1), got {args.dropout}")
     if args.weight_share is not None and not 0.0 <= args.weight_share <= 1.0:
         raise UserError(f"--weight-share takes a share within 0..1, got {args.weight_share}")
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
                                           ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor),
                                           ("weight_share", args.weight_share),
-                                          ("anneal_to", args.anneal_to),
+                                          ("anneal_to", args.anneal_to), ("dropout", args.dropout),
                                           ("augment", AugmentConfig() if args.augment else None))
                       if v is not None)
     if overrides:

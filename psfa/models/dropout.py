@@ -69,3 +69,17 @@ def use_torch_dropout(module: nn.Module) -> nn.Module:
         else:
             use_torch_dropout(child)
     return module
+
+
+def set_dropout(module: nn.Module, p: float) -> nn.Module:
+    """Every dropout of ``module`` (in place) at drop probability ``p``: the dropout modules become
+    :class:`ByteDropout` of ``p`` and attention-weight dropout takes ``p`` too; returns it. For a
+    fine-tune that should regularise more (or less) than the network it starts from was trained with."""
+    for name, child in list(module.named_children()):
+        if isinstance(child, (nn.Dropout, ByteDropout)):
+            setattr(module, name, ByteDropout(p))
+        else:
+            if isinstance(child, nn.MultiheadAttention):
+                child.dropout = p
+            set_dropout(child, p)
+    return module

@@ -17,6 +17,7 @@ from psfa.data.sampler import PairSampler
 from psfa.errors import UserError
 from psfa.inference.offset import model_lag_ms
 from psfa.inference.style import subject_styles
+from psfa.models.dropout import set_dropout
 from psfa.models.joint import JointModel, build_model
 from psfa.progress import Progress
 from psfa.topology import Topology, get_topology
@@ -96,6 +97,8 @@ def initial_model(config: TrainConfig, corpora: list[Corpus], topology: Topology
         if ck.model.config != config.model:
             log.info("fine-tuning keeps the base network's architecture (%s)", ck.train_config.name)
             config = replace(config, model=ck.model.config)
+        if config.dropout is not None:
+            set_dropout(ck.model, config.dropout)
         return ck.model, config
     mc = config.model
     if mc.decomposition.style_mode == "embedding":

@@ -84,6 +84,9 @@ class TrainConfig:
     the fine-tuned weights; 0.5: halfway back to the base model's), a weight-space blend of base and
     fine-tune in the manner of WiSE-FT (Wortsman et al., CVPR 2022); see ``psfa.training.blend`` and
     docs/benchmarks/quality-enroll-weight-share (0.75: a lower static ratio by a smaller motion)."""
+    dropout: float | None = None
+    """Fine-tuning presets: the drop probability of every dropout of the base network while fine-tuning
+    (None: the network's own, 0.1); a regulariser against fitting the subject's few seconds by heart."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""

@@ -72,3 +72,22 @@ def test_torch_dropout_restores_the_requested_p() -> None:
 
     seq = use_torch_dropout(use_byte_dropout(nn.Sequential(nn.Dropout(0.1), nn.Sequential(nn.Dropout(0.25)))))
     assert [m.p for m in seq.modules() if isinstance(m, nn.Dropout)] == [0.1, 0.25]
+
+
+def test_a_fine_tune_can_set_every_dropout_of_the_base_network(tmp_path) -> None:
+    from psfa.models.dropout import set_dropout
+    from psfa.pipeline import default_base_model
+    from psfa.training.checkpoint import load_checkpoint
+    from psfa.training.loop import initial_model
+    from psfa.training.presets import get_preset
+
+    base = default_base_model()
+    ck = load_checkpoint(base)
+    model, _ = initial_model(get_preset("fast", dropout=0.3), [], ck.topology, 0, None, base)
+    drops = [m for m in model.modules() if isinstance(m, ByteDropout)]
+    assert len(drops) >= 4 and {m.requested_p for m in drops} == {0.3}
+    attention = [m for m in model.modules() if isinstance(m, nn.MultiheadAttention)]
+    assert attention and all(m.dropout == 0.3 for m in attention)
+    kept, _ = initial_model(get_preset("fast"), [], ck.topology, 0, None, base)  # None keeps the network's
+    assert {m.requested_p for m in kept.modules() if isinstance(m, ByteDropout)} == {0.1}
+    assert set_dropout(nn.Sequential(nn.Dropout(0.1)), 0.0)[0].threshold == 0
