@@ -223,6 +223,10 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
         write_markdown(out / "report.md", enroll_markdown(res))
         sys.stdout.write(f"wrote {out / 'results.json'} and {out / 'report.md'}\n")
         return 0
+    if args.dropout is not None and not 0.0 <= args.dropout < 1.0:
+        raise UserError(f"--dropout takes a probability within [0, 1), got {args.dropout}")
+    if args.weight_share is not None and not 0.0 <= args.weight_share <= 1.0:
+        raise UserError(f"--weight-share takes a share within 0..1, got {args.weight_share}")
     data = _default_data(args)
     if data is None:
         raise UserError("the enroll protocol needs the shared data folder (../shared/data or --data)")
@@ -246,10 +250,6 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     repeat = (args.subject_repeat,) if args.subject_repeat else None
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
-    if args.dropout is not None and not 0.0 <= args.dropout < 1.0:
-        raise UserError(f"--dropout takes a probability within [0, 1), got {args.dropout}")
-    if args.weight_share is not None and not 0.0 <= args.weight_share <= 1.0:
-        raise UserError(f"--weight-share takes a share within 0..1, got {args.weight_share}")
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
                                           ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor),

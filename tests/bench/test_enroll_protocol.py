@@ -68,6 +68,10 @@ def test_a_bad_protocol_file_is_one_line_and_exit_2(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert "protocol" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out" / "results.json").exists()
+    assert main(["bench", "quality", "--enroll", "--dropout", "1.5", "--data", str(tmp_path),
+                 "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--dropout" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.shared_data
