@@ -115,15 +115,19 @@ def _comparison(results: dict) -> list[str]:
     ref = names[0]
     keys = (("ratio_l", "{:.3f}"), ("gap_corr", "{:.2f}"), ("amp_ratio", "{:.2f}"), ("closure_recall", "{:.2f}"),
             ("false_closures", "{:.2f}"), ("closure_gap_mm", "{:.2f}"))
-    means = [[f"`{b}`"] + [fmt.format(results["by_base"][b].get(k, float("nan"))) for k, fmt in keys]
+    nan = float("nan")
+    fitted = any("fit" in results["by_base"][b] for b in names)  # runs before the in-sample fit have none
+    means = [[f"`{b}`"] + [fmt.format(results["by_base"][b].get(k, nan)) for k, fmt in keys]
              + [f"{100 * results['by_base'][b]['own_style_gain']:.1f}%",
-                f"{100 * results['by_base'][b]['noisy_avd_l_change']:+.1f}%"] for b in names]
+                f"{100 * results['by_base'][b]['noisy_avd_l_change']:+.1f}%"]
+             + ([fmt.format(results["by_base"][b].get("fit", {}).get(k, nan)) for k, fmt in keys[:2]] if fitted else [])
+             for b in names]
     per_person = [[p["name"]] + [f"{p['bases'][b]['clean']['ratio_l']:.3f}"
                                  + ("" if b == ref else f" ({p['bases'][b]['clean']['avd_l'] / max(p['bases'][ref]['clean']['avd_l'], 1e-9):.3f}x)")
                                  for b in names] for p in results["persons"]]
     return ["", "## All bases (means over persons)", "",
-            table(["base", "ratio", "corr", "amp", "closure recall", "false closures", "closure gap mm", "own", "10 dB"],
-                  means),
+            table(["base", "ratio", "corr", "amp", "closure recall", "false closures", "closure gap mm", "own", "10 dB"]
+                  + (["train ratio", "train corr"] if fitted else []), means),
             "", f"## Static ratio per person (in brackets: AVD-L against `{ref}`)", "",
             table(["person"] + [f"`{b}`" for b in names], per_person)]
 

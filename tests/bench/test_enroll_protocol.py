@@ -190,3 +190,19 @@ def test_schedule_runs_of_one_base_merge_under_their_overrides():
     weights = _fake_run("shipped")  # the motion-loss weights by their two figures
     weights["config"] = {"overrides": [["motion", {"motion_weight": 5.0, "lip_weight": 25.0, "closure_weight": 0.0}]]}
     assert list(merge_results([plain, weights])["bases"]) == ["shipped", "shipped motion=lip25+closure0"]
+
+
+#: committed enroll runs written by today's report code (older folders were rendered by older code)
+_CURRENT_REPORTS = ("quality-enroll-anchor-share", "quality-enroll-audio-window", "quality-enroll-augment",
+                    "quality-enroll-base-lip", "quality-enroll-base-longer", "quality-enroll-closures",
+                    "quality-enroll-flite", "quality-enroll-flite-2", "quality-enroll-lr", "quality-enroll-replay",
+                    "quality-enroll-weight-share", "quality-enroll-fit", "quality-enroll-fit/length")
+
+
+@pytest.mark.parametrize("folder", _CURRENT_REPORTS)
+def test_committed_enroll_reports_render_unchanged(folder):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "docs" / "benchmarks" / folder
+    results = json.loads((root / "results.json").read_text())
+    assert enroll_markdown(results) == (root / "report.md").read_text()
