@@ -13,6 +13,9 @@ the person's own style, and scores it against the tracking of the validation cli
 - bilabial closure recall and false closures (/p b m/ from forced alignment of the transcript);
 - own-style gain: AVD-L with the other persons' enrolled models and styles over the own one, minus 1;
 - the same audio with white noise at ``noise_snr_db`` (AVD-L change against clean).
+- the in-sample fit (``fit``): the enrolled model on its own training video, scored the same way (its
+  offset estimated by the same reference model as the validation clips'), which tells a fine-tune that
+  cannot fit its data from one that fits it and does not carry it to another clip.
 
 ``transcript_closures`` scores what a caller who sends the transcript gets (``psfa.pipeline.close_bilabials``:
 the lips closed on the aligned /p b m/). The clips come without a human transcript, so the transcript is
@@ -141,8 +144,7 @@ def _validation(person: ProtocolPerson, cache: Path, topology, reference) -> lis
 
 
 def _training_fit(person: ProtocolPerson, cache: Path, topology, reference) -> _Validation:
-    """The person's own enrollment video, scored like a validation clip: the in-sample fit, which tells
-    a fine-tune that cannot fit its own data from one that fits it and does not carry to another session."""
+    """The person's own enrollment video, scored like a validation clip (the in-sample fit)."""
     return _scored_clip(concat_recordings([load_source(s, cache) for s in person.train]), topology, reference)
 
 

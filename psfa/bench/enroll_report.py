@@ -81,7 +81,7 @@ def _fit(results: dict, bname: str) -> list[str]:
     return ["", "In-sample fit: the enrolled model on its own training video (`train`, the clip it was fine-tuned "
             "on, its offset corrected like the validation clips') beside the validation clips (`val`). A low "
             "`train` correlation means the fine-tune cannot fit its own data; a high one that does not carry to "
-            "`val` means it fits the session.", "",
+            "`val` means it fits its own video by heart.", "",
             table(["person", "train ratio", "val ratio", "train corr", "val corr", "train amp", "val amp"], rows)]
 
 
