@@ -50,36 +50,33 @@ class ByteDropout(nn.Module):
         return f"p={self.p:.4f}"
 
 
+def _swap(module: nn.Module, kinds: tuple[type, ...], make) -> nn.Module:
+    """Replace (in place) every submodule of ``module`` that is one of ``kinds`` by ``make(child)``."""
+    for name, child in list(module.named_children()):
+        if isinstance(child, kinds):
+            setattr(module, name, make(child))
+        else:
+            _swap(child, kinds, make)
+    return module
+
+
 def use_byte_dropout(module: nn.Module) -> nn.Module:
     """Replace every ``nn.Dropout`` under ``module`` (in place) by a :class:`ByteDropout`; returns it."""
-    for name, child in list(module.named_children()):
-        if isinstance(child, nn.Dropout):
-            setattr(module, name, ByteDropout(child.p))
-        else:
-            use_byte_dropout(child)
-    return module
+    return _swap(module, (nn.Dropout,), lambda child: ByteDropout(child.p))
 
 
 def use_torch_dropout(module: nn.Module) -> nn.Module:
     """The inverse of :func:`use_byte_dropout` (``nn.Dropout`` of the requested p): the baseline the
     training profile compares against."""
-    for name, child in list(module.named_children()):
-        if isinstance(child, ByteDropout):
-            setattr(module, name, nn.Dropout(child.requested_p))
-        else:
-            use_torch_dropout(child)
-    return module
+    return _swap(module, (ByteDropout,), lambda child: nn.Dropout(child.requested_p))
 
 
 def set_dropout(module: nn.Module, p: float) -> nn.Module:
     """Every dropout of ``module`` (in place) at drop probability ``p``: the dropout modules become
     :class:`ByteDropout` of ``p`` and attention-weight dropout takes ``p`` too; returns it. For a
     fine-tune that should regularise more (or less) than the network it starts from was trained with."""
-    for name, child in list(module.named_children()):
-        if isinstance(child, (nn.Dropout, ByteDropout)):
-            setattr(module, name, ByteDropout(p))
-        else:
-            if isinstance(child, nn.MultiheadAttention):
-                child.dropout = p
-            set_dropout(child, p)
+    _swap(module, (nn.Dropout, ByteDropout), lambda child: ByteDropout(p))
+    for m in module.modules():
+        if isinstance(m, nn.MultiheadAttention):
+            m.dropout = p
     return module
