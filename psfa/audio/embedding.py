@@ -247,6 +247,21 @@ def _dither(n: int) -> np.ndarray:
     return np.random.default_rng(0).standard_normal(n).astype(np.float32)
 
 
+#: half a second of silence each side of the audio before the front end: windows for every frame
+PAD_SAMPLES = SAMPLE_RATE // 2
+
+
+def padded_mel(audio: np.ndarray, dither_dbfs: float) -> np.ndarray:
+    """``(M, 32)`` front-end mel (dB / 10 + 2, openWakeWord's scale) of ``audio (S,)`` 16 kHz, padded with
+    :data:`PAD_SAMPLES` of silence each side and the seeded dither at ``dither_dbfs``: mel frame ``j`` is
+    centred at ``10 j + 20`` ms of the padded audio."""
+    padded = np.concatenate([np.zeros(PAD_SAMPLES, np.float32), audio, np.zeros(PAD_SAMPLES, np.float32)])
+    padded = (padded + _dither(padded.size) * np.float32(10.0 ** (dither_dbfs / 20.0))) * 32767.0
+    mel_s = _sessions()[0]
+    mel = mel_s.run(None, {mel_s.get_inputs()[0].name: padded[None].astype(np.float32)})[0]
+    return mel.reshape(-1, 32) / 10.0 + 2.0
+
+
 class SpeechEmbedding:
     """``(S,)`` 16 kHz -> ``(F, 96)`` embeddings at 50 fps (see the module docstring)."""
 
@@ -258,6 +273,11 @@ class SpeechEmbedding:
             raise UserError(f"speechemb stride_ms must be a multiple of {MEL_HOP_MS:g} ms")
         self.name = "speechemb"
         self.dim = DIM
+        self.window_frames = WINDOW_MEL_FRAMES
+        """Mel frames each output step sees, and the centre of the step starting at mel frame 0 (ms of the
+        padded audio): the geometry a streaming caller needs (:meth:`window_embeddings`)."""
+        self.window_centre_ms = _WINDOW_CENTRE_MS
+        self.stride_frames = int(self.cfg.stride_ms / MEL_HOP_MS)
         self.shared = True
         """Embed the windows in whole-sequence passes (:meth:`_embed_shared`); False: one per window."""
         self.silence = self._embed(np.zeros(3 * SAMPLE_RATE, np.float32), normalise=False).mean(axis=0)
@@ -270,16 +290,11 @@ class SpeechEmbedding:
         return self._embed(audio, normalise=self.cfg.normalize_loudness)
 
     def _embed(self, audio: np.ndarray, normalise: bool) -> np.ndarray:
-        mel_s, emb_s = _sessions()
         if normalise:
             audio = normalise_loudness(audio, self.cfg.target_dbfs)
         frames = num_feature_frames(audio.size)
-        pad = int(0.5 * SAMPLE_RATE)  # half a second of silence each side: windows for every frame
-        padded = np.concatenate([np.zeros(pad, np.float32), audio, np.zeros(pad, np.float32)])
-        dither = _dither(padded.size)
-        padded = (padded + dither * np.float32(10.0 ** (self.cfg.dither_dbfs / 20.0))) * 32767.0
-        mel = mel_s.run(None, {mel_s.get_inputs()[0].name: padded[None].astype(np.float32)})[0]
-        mel = mel.reshape(-1, 32) / 10.0 + 2.0
+        mel = padded_mel(audio, self.cfg.dither_dbfs)
+        pad = PAD_SAMPLES
         step = int(self.cfg.stride_ms / MEL_HOP_MS)
         starts = np.arange(0, mel.shape[0] - WINDOW_MEL_FRAMES + 1, step)
         out = self._embed_shared(mel, starts) if self.shared else None

@@ -42,6 +42,10 @@ class ProbeConfig:
     noisy_snr_db: float = 10.0
     seed: int = 0
     max_frames_per_clip: int = 750
+    pca: int = 0
+    """Project each frame's features onto this many principal components of the training fold's frames
+    before the ridge (0: none), so featurizers of different widths are read out with the same number of
+    inputs (a 192-d layer has twice the ridge inputs of a 96-d embedding otherwise)."""
 
 
 @dataclass
@@ -90,6 +94,19 @@ def _fit(x: np.ndarray, y: np.ndarray, ridge: float) -> tuple[np.ndarray, np.nda
     return w, mu, sd, ym
 
 
+def _pca_projection(windows: list[np.ndarray], components: int):
+    """A function ``(T, W, D) -> (T, W * k)``: each frame onto the first ``k = min(components, D)`` principal
+    components of the centre frames of ``windows`` (the training fold), flattened; plain flattening when
+    ``components`` is 0 or not below ``D``."""
+    d = windows[0].shape[-1]
+    if not components or components >= d:
+        return lambda win: win.reshape(len(win), -1)
+    frames = np.concatenate([win[:, win.shape[1] // 2] for win in windows]).astype(np.float64)
+    mean = frames.mean(0)
+    basis = np.linalg.svd(frames - mean, full_matrices=False)[2][:components].T  # (D, k)
+    return lambda win: ((win - mean) @ basis).reshape(len(win), -1)
+
+
 def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
     """Leave-persons-out folds over ``data``; returns the scores (see the module docstring)."""
     persons = sorted({p for p, only in zip(data.persons, data.train_only) if not only})
@@ -104,12 +121,13 @@ def probe(data: ProbeData, cfg: ProbeConfig) -> dict:
         te = [k for k, p in enumerate(data.persons) if p in held and not data.train_only[k]]
         if not tr or not te:
             continue
-        x = np.concatenate([data.windows[k].reshape(len(data.windows[k]), -1) for k in tr])
+        reduce = _pca_projection([data.windows[k] for k in tr], cfg.pca)
+        x = np.concatenate([reduce(data.windows[k]) for k in tr])
         y = np.concatenate([np.concatenate([data.gaps[k][:, None], data.lips[k]], 1) for k in tr])
         w, mu, sd, ym = _fit(x, y, cfg.ridge)
         for k in te:
             for source, bucket in ((data.windows, corrs), (data.noisy, noisy_corrs)):
-                pred = ((source[k].reshape(len(source[k]), -1) - mu) / sd) @ w + ym
+                pred = ((reduce(source[k]) - mu) / sd) @ w + ym
                 bucket.append(pearson(pred[:, 0], data.gaps[k]))
                 if bucket is corrs:
                     amps.append(float(pred[:, 0].std() / max(data.gaps[k].std(), 1e-9)))

@@ -111,6 +111,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("corpora", nargs="+", type=Path, help="corpus folders of real clips (e.g. from psfa corpus aux)")
     f.add_argument("--featurizers", default="logmel,logmelcmn,speechemb")
     f.add_argument("--folds", type=int, default=4)
+    f.add_argument("--ridge", type=float, default=10.0, help="ridge strength (default 10)")
+    f.add_argument("--pca", type=int, default=0, metavar="K",
+                   help="read out each featurizer through K principal components per frame (default 0: all)")
     f.add_argument("--train-only", nargs="+", type=Path, default=[], metavar="DIR",
                    help="corpora added to every training fold, never tested (e.g. the synthetic corpus)")
     f.add_argument("--out", type=Path, default=None, help="output folder (default docs/benchmarks/features)")
@@ -156,7 +159,9 @@ def run_features(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     if args.folds < 2:
         raise UserError("--folds must be at least 2")
-    results = run_probe(corpora, ProbeConfig(featurizers=names, folds=args.folds), extra)
+    if args.pca < 0 or args.ridge <= 0:
+        raise UserError("--pca must be 0 or more and --ridge above 0")
+    results = run_probe(corpora, ProbeConfig(featurizers=names, folds=args.folds, ridge=args.ridge, pca=args.pca), extra)
     out = args.out or DEFAULT_OUT / "features"
     out.mkdir(parents=True, exist_ok=True)
     results["machine"] = describe()
@@ -167,7 +172,8 @@ def run_features(args: argparse.Namespace) -> int:
     corp = ", ".join(f"`{Path(c['path']).name}` ({c['role']}, {c['subjects']} persons, {c['minutes']} min)"
                      for c in results["corpora"])
     write_markdown(out / "report.md", f"# Feature probe\n\n{markdown_header(results['machine'])}\n\nCorpora: {corp}; "
-                   f"{args.folds} leave-persons-out folds, ridge regression on the 16-frame window "
+                   f"{args.folds} leave-persons-out folds, ridge regression (strength {args.ridge:g}) on the 16-frame "
+                   f"window{f', each frame through {args.pca} principal components' if args.pca else ''} "
                    f"(psfa/bench/probe.py).\n\n{text}\n")
     sys.stdout.write(text + "\n")
     return 0

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 #: Audio past the end of a feature frame that each featurizer part needs before the frame is final, in
 #: ms (service/streaming/parts.py: ``logmel`` frame k reads samples up to 320 k + 360; ``speechemb``
 #: frame k interpolates between the embedding windows either side of its centre, and an odd frame's
-#: later window ends 402 ms past the frame). Parts not listed cannot stream (``phones`` needs a transcript
+#: later window ends 402 ms past the frame; ``speechmid`` the same with 400 ms windows: an even frame's later
+#: window ends 222 ms past it). Parts not listed cannot stream (``phones`` needs a transcript
 #: of the whole utterance, ``logmelcmn`` an utterance-wide mean).
-LOOKAHEAD_MS: dict[str, float] = {"logmel": 20.0, "speechemb": 402.0}
+LOOKAHEAD_MS: dict[str, float] = {"logmel": 20.0, "speechemb": 402.0, "speechmid": 222.0}
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ once (the cost of a step grows with the new audio, not with a tail of the old).
   ``[160 j, 160 j + 512)``) computed once each, without the front end's per-call clip
   (:func:`~psfa.audio.embedding.mel_db_session`); each 760 ms embedding window (every 4 mel frames)
   embedded once, clipped at :data:`~psfa.audio.embedding.TOP_DB` below the loudest mel value *so far*
-  (the whole file: below its loudest, which a stream cannot know yet); the window outputs interpolated
+  (the whole file: below its loudest, which a stream cannot know yet); ``speechmid``
+  (:mod:`psfa.audio.embedding_layer`) the same with its 400 ms windows; the window outputs interpolated
   onto the 50 fps frame centres as ``np.interp`` does. At the end 0.5 s of dithered silence follows, as
   the whole-file call pads it.
 
@@ -22,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE
-from psfa.audio.embedding import _WINDOW_CENTRE_MS, MEL_HOP_MS, TOP_DB, WINDOW_MEL_FRAMES, mel_db_session
+from psfa.audio.embedding import MEL_HOP_MS, TOP_DB, mel_db_session
 from psfa.audio.frames import FEATURE_FPS, HOP
 
 #: SpeechEmbedding pads each call with this much silence on both sides before dithering it
@@ -91,15 +92,17 @@ class LogMelPart:
 
 
 class SpeechEmbeddingPart:
-    """``speechemb`` (loudness normalisation off) fed scaled audio in pieces (see the module docstring)."""
+    """``speechemb`` or ``speechmid`` (loudness normalisation off) fed scaled audio in pieces (see the module
+    docstring; ``speechmid``'s windows are 40 mel frames, its window function the CNN cut at an inner layer)."""
 
     def __init__(self, part) -> None:
         self.part = part
         self.silence = np.asarray(part.silence, np.float32)
         self._session = mel_db_session()
         self._input = self._session.get_inputs()[0].name
-        self._width = WINDOW_MEL_FRAMES
-        self._stride = int(part.cfg.stride_ms / MEL_HOP_MS)   # mel frames between windows (4)
+        self._width = part.window_frames        # mel frames per window (speechemb 76, speechmid 40)
+        self._stride = part.stride_frames       # mel frames between windows (4)
+        self._centre_ms = part.window_centre_ms  # centre of window 0, ms of the padded audio
         self._scale = np.float32(10.0 ** (part.cfg.dither_dbfs / 20.0))
         self._dither = DitherStream()
         self._x = np.zeros(0, np.float32)      # padded, dithered int16-range samples from mel frame _mel_next
@@ -117,7 +120,7 @@ class SpeechEmbeddingPart:
     # -- geometry of the whole-file call (psfa.audio.embedding.SpeechEmbedding._embed) -----------------
     def _centres_ms(self, windows: np.ndarray) -> np.ndarray:
         """The centres (ms of audio time) of windows ``windows`` (as the whole-file call computes them)."""
-        return MEL_HOP_MS * (self._stride * windows) + _WINDOW_CENTRE_MS - 1000.0 * EMBED_PAD / SAMPLE_RATE
+        return MEL_HOP_MS * (self._stride * windows) + self._centre_ms - 1000.0 * EMBED_PAD / SAMPLE_RATE
 
     def _windows_made(self) -> int:
         """Windows whose mel frames are all made."""
@@ -211,9 +214,9 @@ class SpeechEmbeddingPart:
 
 
 def part_stream(part) -> LogMelPart | SpeechEmbeddingPart:
-    """The incremental form of one featurizer part (``logmel`` or ``speechemb``)."""
+    """The incremental form of one featurizer part (``logmel``, ``speechemb`` or ``speechmid``)."""
     if part.name == "logmel":
         return LogMelPart(part)
-    if part.name == "speechemb":
+    if part.name in ("speechemb", "speechmid"):
         return SpeechEmbeddingPart(part)
     raise ValueError(f"featurizer part {part.name!r} has no incremental form")

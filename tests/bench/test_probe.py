@@ -45,3 +45,22 @@ def test_cli_writes_results_and_report(corpus, tmp_path, capsys):
     assert "gap corr" in (out / "report.md").read_text()
     assert main(["bench", "features", str(corpus.root), "--featurizers", "nope", "--out", str(out)]) == 2
     assert main(["bench", "features", str(tmp_path / "missing"), "--out", str(out)]) == 2
+
+
+def test_pca_reads_out_through_k_components_fitted_on_the_training_fold(corpus):
+    from psfa.bench.probe import _pca_projection
+
+    cfg = ProbeConfig(featurizers=("logmel",), folds=2)
+    data = collect([corpus], "logmel", cfg)
+    reduce = _pca_projection(data.windows[:3], 8)
+    assert reduce(data.windows[4]).shape == (len(data.windows[4]), 16 * 8)
+    assert _pca_projection(data.windows[:3], 0)(data.windows[4]).shape == (len(data.windows[4]), 16 * 40)
+    reduced = probe(data, ProbeConfig(featurizers=("logmel",), folds=2, pca=8))
+    assert reduced["clips"] == len(corpus) and reduced["gap_corr"] > 0.3  # 8 of 40 bands carry the phones
+
+
+def test_cli_refuses_a_negative_pca_or_ridge(corpus, tmp_path):
+    out = tmp_path / "probe"
+    assert main(["bench", "features", str(corpus.root), "--pca", "-1", "--out", str(out)]) == 2
+    assert main(["bench", "features", str(corpus.root), "--ridge", "0", "--out", str(out)]) == 2
+    assert not out.exists()

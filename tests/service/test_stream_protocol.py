@@ -258,8 +258,9 @@ def _voiced(seconds: float) -> np.ndarray:
     return (np.round(x * 32767) / 32767).astype(np.float32)
 
 
-@pytest.mark.parametrize("width", [16, 18, 32])
-def test_incremental_features_equal_the_whole_file_windows(width: int) -> None:
+@pytest.mark.parametrize("name, width", [("logmel+speechemb", 16), ("logmel+speechemb", 18),
+                                         ("logmel+speechemb", 32), ("logmel+speechmid", 16)])
+def test_incremental_features_equal_the_whole_file_windows(name: str, width: int) -> None:
     """Each featurizer part runs incrementally (service/streaming/parts.py: every feature frame computed
     once); with the whole-file gain the streamed windows equal the whole file's, whatever the chunking,
     for the paper's 16-frame windows and wider ones (a model trained with ``--audio-window``)."""
@@ -269,7 +270,7 @@ def test_incremental_features_equal_the_whole_file_windows(width: int) -> None:
     from service.streaming.features import IncrementalWindows, lookahead_ms, stream_parts
 
     audio = _voiced(4.0)
-    feat = get_featurizer("logmel+speechemb")
+    feat = get_featurizer(name)
     assert lookahead_ms(feat.name, width) == pytest.approx(lookahead_ms(feat.name) + 10.0 * (width - 16))  # 20 ms frames
     whole, frames = audio_to_windows(audio, feat, width=width)
     gain_db = float(20 * np.log10(np.abs(normalise_loudness(audio)).max() / np.abs(audio).max()))
@@ -286,9 +287,11 @@ def test_incremental_features_equal_the_whole_file_windows(width: int) -> None:
         iw.end()
         got.append(iw.step().windows)
         got = np.concatenate(got)
-        assert got.shape == whole.shape == (frames, width, 136)
+        assert got.shape == whole.shape == (frames, width, feat.dim)
         assert np.abs(got[..., :40] - whole[..., :40]).max() < 1e-4  # logmel
-        assert np.abs(got[..., 40:] - whole[..., 40:]).max() < 0.05  # speechemb (scale ~70)
+        # the embedding (scale ~70) or its inner layer (~1)
+        scale = np.abs(whole[..., 40:]).max()
+        assert np.abs(got[..., 40:] - whole[..., 40:]).max() < 1e-3 * scale
 
 
 def test_a_session_steps_once_per_step_frames() -> None:
