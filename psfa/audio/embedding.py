@@ -294,13 +294,11 @@ class SpeechEmbedding:
             audio = normalise_loudness(audio, self.cfg.target_dbfs)
         frames = num_feature_frames(audio.size)
         mel = padded_mel(audio, self.cfg.dither_dbfs)
-        pad = PAD_SAMPLES
-        step = int(self.cfg.stride_ms / MEL_HOP_MS)
-        starts = np.arange(0, mel.shape[0] - WINDOW_MEL_FRAMES + 1, step)
+        starts = np.arange(0, mel.shape[0] - WINDOW_MEL_FRAMES + 1, self.stride_frames)
         out = self._embed_shared(mel, starts) if self.shared else None
         if out is None:
             out = self._embed_windows(mel, starts)
-        centres_ms = MEL_HOP_MS * starts + _WINDOW_CENTRE_MS - 1000.0 * pad / SAMPLE_RATE
+        centres_ms = MEL_HOP_MS * starts + _WINDOW_CENTRE_MS - 1000.0 * PAD_SAMPLES / SAMPLE_RATE
         target_ms = (np.arange(frames) + 0.5) * 1000.0 / FEATURE_FPS
         result = np.stack([np.interp(target_ms, centres_ms, out[:, d]) for d in range(DIM)], axis=1)
         return result.astype(np.float32)

@@ -23,11 +23,11 @@ from __future__ import annotations
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE
-from psfa.audio.embedding import MEL_HOP_MS, TOP_DB, mel_db_session
+from psfa.audio.embedding import MEL_HOP_MS, PAD_SAMPLES, TOP_DB, mel_db_session
 from psfa.audio.frames import FEATURE_FPS, HOP
 
-#: SpeechEmbedding pads each call with this much silence on both sides before dithering it
-EMBED_PAD = SAMPLE_RATE // 2
+#: SpeechEmbedding (and SpeechLayer) pad each call with this much silence on both sides before dithering it
+EMBED_PAD = PAD_SAMPLES
 _MEL_HOP = 160           # samples per front-end mel frame (10 ms)
 _MEL_WIDTH = 512         # samples per mel frame
 _INT16 = 32767.0
