@@ -30,12 +30,17 @@ def test_speechemb_follows_the_frame_convention():
     assert feat.silence.shape == (96,) and np.isfinite(feat.silence).all()
 
 
+def _response(feat) -> tuple[np.ndarray, np.ndarray]:
+    """``(distance from silence per frame, times of the frames above half the peak)`` for a burst at 1.5-1.8 s."""
+    dev = np.linalg.norm(feat(_burst(1.5)) - feat.silence[None], axis=1)
+    t = (np.arange(len(dev)) + 0.5) / 50.0
+    return dev, t[dev > 0.5 * dev.max()]
+
+
 def test_speechemb_responds_where_the_sound_is_and_silence_reads_as_silence():
     feat = get_featurizer("speechemb")
-    out = feat(_burst(1.5))
-    dev = np.linalg.norm(out - feat.silence[None], axis=1)
+    dev, active = _response(feat)
     t = (np.arange(len(dev)) + 0.5) / 50.0
-    active = t[dev > 0.5 * dev.max()]
     # the burst spans 1.5-1.8 s and each embedding sees 0.76 s: the response spans it symmetrically
     assert abs(0.5 * (active.min() + active.max()) - 1.65) < 0.2
     assert active.min() > 1.5 - 0.5 and active.max() < 1.8 + 0.5
@@ -154,11 +159,7 @@ def test_speechmid_whole_sequence_steps_equal_the_layer_on_each_window_alone():
 
 
 def test_speechmid_responds_where_the_sound_is():
-    feat = get_featurizer("speechmid")
-    out = feat(_burst(1.5))
-    dev = np.linalg.norm(out - feat.silence[None], axis=1)
-    t = (np.arange(len(dev)) + 0.5) / 50.0
-    active = t[dev > 0.5 * dev.max()]
+    _, active = _response(get_featurizer("speechmid"))
     # the burst spans 1.5-1.8 s and each step sees 0.4 s: the response is centred on it and ends sooner
     # than the 0.76 s embedding's
     assert abs(0.5 * (active.min() + active.max()) - 1.65) < 0.1

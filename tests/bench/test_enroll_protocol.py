@@ -196,7 +196,8 @@ def test_schedule_runs_of_one_base_merge_under_their_overrides():
 _CURRENT_REPORTS = ("quality-enroll-anchor-share", "quality-enroll-audio-window", "quality-enroll-augment",
                     "quality-enroll-base-lip", "quality-enroll-base-longer", "quality-enroll-closures",
                     "quality-enroll-flite", "quality-enroll-flite-2", "quality-enroll-lr", "quality-enroll-replay",
-                    "quality-enroll-weight-share", "quality-enroll-fit", "quality-enroll-fit/length")
+                    "quality-enroll-weight-share", "quality-enroll-fit", "quality-enroll-fit/length",
+                    "quality-enroll-layer")
 
 
 @pytest.mark.parametrize("folder", _CURRENT_REPORTS)
