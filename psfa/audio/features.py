@@ -25,6 +25,7 @@ import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
 from psfa.audio.embedding import SpeechEmbedding
+from psfa.audio.embedding_layer import SpeechLayer
 from psfa.audio.frames import FEATURE_FPS, HOP, num_feature_frames
 from psfa.audio.phones import Phones
 from psfa.errors import UserError
@@ -184,7 +185,6 @@ def _builtin(name: str, **kw):
     if name == "speechemb":
         return SpeechEmbedding(**kw)
     if name == "speechmid":
-        from psfa.audio.embedding_layer import SpeechLayer
         return SpeechLayer(**kw)
     return None
 
