@@ -262,6 +262,16 @@ def padded_mel(audio: np.ndarray, dither_dbfs: float) -> np.ndarray:
     return mel.reshape(-1, 32) / 10.0 + 2.0
 
 
+def to_feature_frames(out: np.ndarray, starts: np.ndarray, centre_ms: float, frames: int) -> np.ndarray:
+    """``(frames, D)`` float32: window outputs ``out (N, D)`` of the windows starting at padded mel frames
+    ``starts (N,)`` (window 0's centre at ``centre_ms`` of the padded audio) interpolated linearly onto the
+    50 fps feature-frame centres of the unpadded audio."""
+    centres_ms = MEL_HOP_MS * np.asarray(starts) + centre_ms - 1000.0 * PAD_SAMPLES / SAMPLE_RATE
+    target_ms = (np.arange(frames) + 0.5) * 1000.0 / FEATURE_FPS
+    result = np.stack([np.interp(target_ms, centres_ms, out[:, d]) for d in range(out.shape[1])], axis=1)
+    return result.astype(np.float32)
+
+
 class SpeechEmbedding:
     """``(S,)`` 16 kHz -> ``(F, 96)`` embeddings at 50 fps (see the module docstring)."""
 
@@ -298,10 +308,7 @@ class SpeechEmbedding:
         out = self._embed_shared(mel, starts) if self.shared else None
         if out is None:
             out = self._embed_windows(mel, starts)
-        centres_ms = MEL_HOP_MS * starts + _WINDOW_CENTRE_MS - 1000.0 * PAD_SAMPLES / SAMPLE_RATE
-        target_ms = (np.arange(frames) + 0.5) * 1000.0 / FEATURE_FPS
-        result = np.stack([np.interp(target_ms, centres_ms, out[:, d]) for d in range(DIM)], axis=1)
-        return result.astype(np.float32)
+        return to_feature_frames(out, starts, _WINDOW_CENTRE_MS, frames)
 
     def window_embeddings(self, mel: np.ndarray, starts: np.ndarray) -> np.ndarray:
         """``(len(starts), 96)``: the CNN on each 76-frame window ``mel[s:s + 76]`` of ``mel (M, 32)`` (the

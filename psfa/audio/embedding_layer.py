@@ -28,13 +28,13 @@ import numpy as np
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
 from psfa.audio.embedding import (
     MEL_HOP_MS,
-    PAD_SAMPLES,
     WINDOW_MEL_FRAMES,
     _int64_values,
     _onnx_messages,
     _sessions,
     _set_int64_values,
     padded_mel,
+    to_feature_frames,
 )
 from psfa.audio.frames import FEATURE_FPS, num_feature_frames
 from psfa.errors import UserError
@@ -139,11 +139,8 @@ class SpeechLayer:
         if normalise:
             audio = normalise_loudness(audio, self.cfg.target_dbfs)
         out = layer_outputs(padded_mel(audio, self.cfg.dither_dbfs))
-        centres_ms = (MEL_HOP_MS * LAYER_STRIDE * np.arange(len(out)) + WINDOW_CENTRE_MS
-                      - 1000.0 * PAD_SAMPLES / SAMPLE_RATE)
-        target_ms = (np.arange(num_feature_frames(audio.size)) + 0.5) * 1000.0 / FEATURE_FPS
-        result = np.stack([np.interp(target_ms, centres_ms, out[:, d]) for d in range(DIM)], axis=1)
-        return result.astype(np.float32)
+        starts = LAYER_STRIDE * np.arange(len(out))
+        return to_feature_frames(out, starts, WINDOW_CENTRE_MS, num_feature_frames(audio.size))
 
     def window_embeddings(self, mel: np.ndarray, starts: np.ndarray) -> np.ndarray:
         """``(len(starts), 192)``: the layer's step on each 40-frame window ``mel[s:s + 40]`` of ``mel (M, 32)``
