@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from psfa.audio.cmn import remove_speech_mean
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
 from psfa.audio.embedding import (
     MEL_HOP_MS,
@@ -58,6 +59,10 @@ class SpeechLayerConfig:
     normalize_loudness: bool = True
     target_dbfs: float = -23.0
     dither_dbfs: float = -60.0
+    cmn: bool = False
+    """Remove the utterance's mean activation over its speech frames (:mod:`psfa.audio.cmn`; the name
+    becomes ``speechmidcmn``): the recording's channel and the voice's timbre shift the mean, and an
+    enrolled model would read that shift as the person's mean pose on every other recording."""
 
 
 def layer_graph(model_bytes: bytes, tensor: str = LAYER_TENSOR) -> bytes:
@@ -121,12 +126,15 @@ class SpeechLayer:
 
     def __init__(self, config: SpeechLayerConfig | None = None, **kw) -> None:
         self.cfg = config or SpeechLayerConfig(**kw)
-        self.name = "speechmid"
+        self.name = "speechmidcmn" if self.cfg.cmn else "speechmid"
         self.dim = DIM
         self.window_frames = LAYER_FIELD
         self.window_centre_ms = WINDOW_CENTRE_MS
         self.stride_frames = LAYER_STRIDE
-        self.silence = self._features(np.zeros(3 * SAMPLE_RATE, np.float32), normalise=False).mean(axis=0)
+        silent = np.zeros(3 * SAMPLE_RATE, np.float32)
+        # the loudest mel frame of dithered silence, plus 2 dB: below it a frame is silence
+        self._silence_energy = float(padded_mel(silent, self.cfg.dither_dbfs).mean(axis=1).max()) + 0.2
+        self.silence = self._features(silent, normalise=False).mean(axis=0)
 
     def config(self) -> dict:
         return {"name": self.name, "tensor": LAYER_TENSOR, **asdict(self.cfg)}
@@ -138,9 +146,15 @@ class SpeechLayer:
     def _features(self, audio: np.ndarray, normalise: bool) -> np.ndarray:
         if normalise:
             audio = normalise_loudness(audio, self.cfg.target_dbfs)
-        out = layer_outputs(padded_mel(audio, self.cfg.dither_dbfs))
-        starts = LAYER_STRIDE * np.arange(len(out))
-        return to_feature_frames(out, starts, WINDOW_CENTRE_MS, num_feature_frames(audio.size))
+        mel = padded_mel(audio, self.cfg.dither_dbfs)
+        out = layer_outputs(mel)
+        frames = num_feature_frames(audio.size)
+        feats = to_feature_frames(out, LAYER_STRIDE * np.arange(len(out)), WINDOW_CENTRE_MS, frames)
+        if not self.cfg.cmn:
+            return feats
+        # each feature frame's loudness: the mel frame at its centre (mel frame j at 10 j + 20 ms)
+        energy = to_feature_frames(mel.mean(axis=1, keepdims=True), np.arange(len(mel)), 20.0, frames)[:, 0]
+        return remove_speech_mean(feats, energy, self._silence_energy, keep_level=False)
 
     def window_embeddings(self, mel: np.ndarray, starts: np.ndarray) -> np.ndarray:
         """``(len(starts), 192)``: the layer's step on each 40-frame window ``mel[s:s + 40]`` of ``mel (M, 32)``

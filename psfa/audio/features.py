@@ -23,6 +23,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from psfa.audio.cmn import remove_speech_mean
 from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
 from psfa.audio.embedding import SpeechEmbedding
 from psfa.audio.embedding_layer import SpeechLayer
@@ -132,19 +133,8 @@ class LogMel:
         mel = self.power_frames(audio) @ fb.T
         out = (np.log10(mel + c.floor) - c.offset) / c.scale
         if c.cmn:
-            out = self._mean_normalise(out)
+            out = remove_speech_mean(out, out.mean(axis=1), float(self.silence[0]), keep_level=True)
         return out.astype(np.float32)
-
-    def _mean_normalise(self, frames: np.ndarray) -> np.ndarray:
-        """Subtract the per-band mean of the loud frames, keeping silence at :attr:`silence`."""
-        energy = frames.mean(axis=1)
-        speech = energy > max(float(np.percentile(energy, 30)), float(self.silence[0]) + 1e-3)
-        if not speech.any():
-            return frames
-        shift = frames[speech].mean(axis=0) - frames[speech].mean()
-        quiet = (energy - self.silence[0]) / max(float(np.percentile(energy, 90) - self.silence[0]), 1e-6)
-        return frames - np.clip(quiet, 0.0, 1.0)[:, None] * shift[None]
-
 
 class Concat:
     """Several featurizers side by side: ``dim`` is the sum, ``name`` joins names with ``+``."""
@@ -186,6 +176,8 @@ def _builtin(name: str, **kw):
         return SpeechEmbedding(**kw)
     if name == "speechmid":
         return SpeechLayer(**kw)
+    if name == "speechmidcmn":
+        return SpeechLayer(cmn=True, **kw)
     return None
 
 
@@ -203,7 +195,7 @@ def get_featurizer(name: str, **kw) -> Featurizer:
         if feat is None:
             eps = {ep.name: ep for ep in entry_points(group="psfa.featurizers")}
             if part not in eps:
-                raise UserError(f"unknown featurizer {part!r}; available: logmel, logmelcmn, phones, speechemb, speechmid, "
+                raise UserError(f"unknown featurizer {part!r}; available: logmel, logmelcmn, phones, speechemb, speechmid, speechmidcmn, "
                                 f"{', '.join(sorted(eps)) or '(no plug-ins installed)'}")
             feat = eps[part].load()(**(kw if len(parts) == 1 else {}))
         built.append(feat)

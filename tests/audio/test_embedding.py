@@ -174,3 +174,24 @@ def test_speechmid_graph_cut_refuses_a_tensor_the_graph_does_not_have():
         layer_graph(Path(str(folder / "embedding_model.onnx")).read_bytes(), "no-such-tensor:0")
     with pytest.raises(ValueError):
         layer_graph(Path(str(folder / "melspectrogram.onnx")).read_bytes())
+
+
+def test_speechmid_mean_normalisation_removes_a_microphone_s_offset_and_keeps_the_motion(shared_data):
+    """``speechmidcmn``: another microphone (a brighter one) moves the utterance's mean activation less
+    than it moves ``speechmid``'s, the frame-to-frame changes are those of ``speechmid``, and silence is
+    ``speechmid``'s silence."""
+    from psfa.audio.decode import load_audio
+
+    x = load_audio(shared_data / "audio" / "a_en_clean_narrative.wav")[:6 * 16000]
+    f = np.fft.rfftfreq(x.size, 1 / 16000)
+    tilted = np.fft.irfft(np.fft.rfft(x) * (1 + f / 1000.0), x.size).astype(np.float32)
+    plain, cmn = get_featurizer("speechmid"), get_featurizer("speechmidcmn")
+    assert cmn.name == "speechmidcmn" and cmn.dim == 192
+    logmel = get_featurizer("logmel")
+    loud = logmel(x).mean(1) > logmel.silence[0] + 0.5
+    p, pt, c, ct = plain(x)[loud], plain(tilted)[loud], cmn(x)[loud], cmn(tilted)[loud]
+    assert np.abs(c.mean(0) - ct.mean(0)).mean() < 0.5 * np.abs(p.mean(0) - pt.mean(0)).mean()
+    assert np.abs(c.mean(0)).mean() < 0.4 * np.abs(p.mean(0)).mean()
+    assert np.corrcoef((p - p.mean(0)).ravel(), (c - c.mean(0)).ravel())[0, 1] > 0.95
+    silent = np.zeros(32000, np.float32)
+    assert np.array_equal(cmn(silent), plain(silent)) and np.array_equal(cmn.silence, plain.silence)
