@@ -132,8 +132,9 @@ class SpeechLayer:
         self.window_centre_ms = WINDOW_CENTRE_MS
         self.stride_frames = LAYER_STRIDE
         silent = np.zeros(3 * SAMPLE_RATE, np.float32)
-        # the loudest mel frame of dithered silence, plus 2 dB: below it a frame is silence
-        self._silence_energy = float(padded_mel(silent, self.cfg.dither_dbfs).mean(axis=1).max()) + 0.2
+        # cmn only: the loudest mel frame of dithered silence, plus 2 dB: below it a frame is silence
+        self._silence_energy = (float(padded_mel(silent, self.cfg.dither_dbfs).mean(axis=1).max()) + 0.2
+                                if self.cfg.cmn else 0.0)
         self.silence = self._features(silent, normalise=False).mean(axis=0)
 
     def config(self) -> dict:

@@ -56,11 +56,15 @@ def test_concat_with_logmel_has_both_parts():
     assert out.shape == (150, 136)
 
 
+def _brighter(x: np.ndarray) -> np.ndarray:
+    """``x`` as a brighter microphone records it (+1x gain per kHz)."""
+    f = np.fft.rfftfreq(x.size, 1 / 16000)
+    return np.fft.irfft(np.fft.rfft(x) * (1 + f / 1000.0), x.size).astype(np.float32)
+
+
 def test_logmel_mean_normalisation_removes_a_fixed_spectral_tilt():
     x = _burst(0.5) + _burst(1.6)
-    spec = np.fft.rfft(x)
-    f = np.fft.rfftfreq(x.size, 1 / 16000)
-    tilted = np.fft.irfft(spec * (1 + f / 1000.0), x.size).astype(np.float32)  # brighter microphone
+    tilted = _brighter(x)
     plain, cmn = get_featurizer("logmel"), get_featurizer("logmelcmn")
     loud = plain(x).mean(1) > plain.silence[0] + 0.5
     d_plain = np.abs(plain(x)[loud] - plain(tilted)[loud]).mean()
@@ -183,8 +187,7 @@ def test_speechmid_mean_normalisation_removes_a_microphone_s_offset_and_keeps_th
     from psfa.audio.decode import load_audio
 
     x = load_audio(shared_data / "audio" / "a_en_clean_narrative.wav")[:6 * 16000]
-    f = np.fft.rfftfreq(x.size, 1 / 16000)
-    tilted = np.fft.irfft(np.fft.rfft(x) * (1 + f / 1000.0), x.size).astype(np.float32)
+    tilted = _brighter(x)
     plain, cmn = get_featurizer("speechmid"), get_featurizer("speechmidcmn")
     assert cmn.name == "speechmidcmn" and cmn.dim == 192
     logmel = get_featurizer("logmel")
