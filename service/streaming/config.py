@@ -9,7 +9,8 @@ from dataclasses import dataclass
 #: frame k interpolates between the embedding windows either side of its centre, and an odd frame's
 #: later window ends 402 ms past the frame; ``speechmid`` the same with 400 ms windows: an even frame's later
 #: window ends 222 ms past it). Parts not listed cannot stream (``phones`` needs a transcript
-#: of the whole utterance, ``logmelcmn`` an utterance-wide mean).
+#: of the whole utterance, ``logmelcmn`` an utterance-wide mean, ``phonectc`` 6 s of audio past a chunk's
+#: first frame).
 LOOKAHEAD_MS: dict[str, float] = {"logmel": 20.0, "speechemb": 402.0, "speechmid": 222.0}
 
 

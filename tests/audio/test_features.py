@@ -115,5 +115,5 @@ def test_plugin_featurizers_through_entry_points(monkeypatch) -> None:
     assert isinstance(f, _Ones) and f.kw == {"model_dir": "/models/w2v"}
     both = get_featurizer("logmel+ones")
     assert both.dim == 43 and both(np.zeros(3200, np.float32)).shape == (10, 43)
-    with pytest.raises(UserError, match="available: logmel, logmelcmn, phones, speechemb, speechmid, speechmidcmn, ones"):
+    with pytest.raises(UserError, match="available: logmel, logmelcmn, phones, phonectc, speechemb, speechmid, speechmidcmn, ones"):
         get_featurizer("hubert")

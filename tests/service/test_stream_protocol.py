@@ -321,10 +321,11 @@ def test_a_session_steps_once_per_step_frames() -> None:
     assert sum(sizes) == 50 and session.done and session.steps == len(sizes)
 
 
-@pytest.mark.parametrize("name", ["logmelcmn", "logmel+speechmidcmn", "phones"])
+@pytest.mark.parametrize("name", ["logmelcmn", "logmel+speechmidcmn", "phones", "logmel+phonectc"])
 def test_a_featurizer_that_needs_the_whole_utterance_is_refused_for_streaming(name: str) -> None:
-    """Utterance-wide normalisation (``*cmn``) and forced alignment need audio a stream has not sent yet:
-    a model on them is refused with the stable ``not-streamable`` code, not streamed with other numbers."""
+    """Utterance-wide normalisation (``*cmn``), forced alignment and the phoneme recogniser's 5 s chunks with
+    1 s of context need audio a stream has not sent yet: a model on them is refused with the stable
+    ``not-streamable`` code, not streamed with other numbers."""
     from psfa.errors import UserError
     from service.streaming.features import stream_parts, streamable
 
