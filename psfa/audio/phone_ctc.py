@@ -37,12 +37,13 @@ DIM = 191
 @dataclass(frozen=True)
 class PhoneCtcConfig:
     chunk_s: float = 5.0
-    """Audio per recogniser run, before its context (shorter runs are cheaper per second)."""
+    """Audio per recogniser run, before its context (the recogniser's time grows faster than its input)."""
     context_s: float = 1.0
     """Real audio either side of a chunk that the recogniser hears but whose frames are dropped."""
     floor: float = -16.0
     """Log-probabilities below this are clipped to it (it maps to -1; log 1 maps to +1)."""
     threads: int = 2
+    """Chunks run at once (the numbers do not depend on it, so it is not part of the cache key)."""
     normalize_loudness: bool = True
     target_dbfs: float = -23.0
 
@@ -51,13 +52,11 @@ class PhoneCtcConfig:
 def _session():
     """The packaged recogniser (one per process; it keeps no state between runs)."""
     try:
-        from hama import _engine
-        from hama.asr import _read_asr_hama_bytes
+        from hama.asr import ASRModel
     except ImportError as exc:
         raise UserError("featurizer 'phonectc' needs the 'hama' package (pip install 'psfa[phonectc]')",
                         code="missing-dependency") from exc
-    session = _engine.AsrSession(_read_asr_hama_bytes(None))
-    return session
+    return ASRModel().session
 
 
 def recogniser_log_probs(audio: np.ndarray) -> np.ndarray:
@@ -82,7 +81,9 @@ class PhoneCtc:
         self.silence = self._features(np.zeros(2 * SAMPLE_RATE, np.float32)).mean(axis=0)
 
     def config(self) -> dict:
-        return {"name": self.name, **asdict(self.cfg)}
+        settings = asdict(self.cfg)
+        del settings["threads"]
+        return {"name": self.name, **settings}
 
     def __call__(self, audio: np.ndarray, transcript: str | None = None) -> np.ndarray:
         audio = np.asarray(audio, dtype=np.float32).reshape(-1)

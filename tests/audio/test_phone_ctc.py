@@ -77,7 +77,8 @@ def test_without_the_extra_the_error_says_what_to_install(monkeypatch):
     from psfa.errors import UserError
 
     phone_ctc._session.cache_clear()
-    monkeypatch.setitem(__import__("sys").modules, "hama", None)
+    for name in ("hama", "hama.asr"):  # as if the wheel were not installed
+        monkeypatch.setitem(__import__("sys").modules, name, None)
     try:
         with pytest.raises(UserError, match=r"psfa\[phonectc\]") as err:
             get_featurizer("phonectc")
