@@ -8,8 +8,8 @@ the microphone, and unlike :mod:`psfa.audio.phones` it needs no transcript and n
 
 Its frame ``k`` of ``S`` samples (``S // 320 + 1`` frames) is taken as centred at ``20 k`` ms, so the
 project's frame ``k`` (centred at ``20 k + 10`` ms, :mod:`psfa.audio.frames`) is the mean of the
-recogniser's frames ``k`` and ``k + 1`` (both from the run of the chunk that holds ``k``). The log-probabilities are clipped at ``floor`` and mapped
-linearly onto ``[-1, 1]``.
+recogniser's frames ``k`` and ``k + 1``, both from the run of the chunk that holds ``k``. The
+log-probabilities are clipped at ``floor`` and mapped linearly onto ``[-1, 1]``.
 
 The recogniser attends over its whole input, stops at 30 s, and its time grows faster than the input
 (single-threaded here: 0.5 s for 10 s of audio, 2.2 s for 30 s). Audio therefore runs in chunks of
