@@ -30,6 +30,7 @@ from psfa.audio.decode import SAMPLE_RATE, normalise_loudness
 from psfa.audio.embedding import (
     MEL_HOP_MS,
     WINDOW_MEL_FRAMES,
+    SpeechEmbedding,
     _int64_values,
     _onnx_messages,
     _sessions,
@@ -123,6 +124,7 @@ class SpeechLayer:
     """``(S,)`` 16 kHz -> ``(F, 192)`` inner-layer activations at 50 fps (see the module docstring)."""
 
     fps = FEATURE_FPS
+    EXTRACTOR = SpeechEmbedding.EXTRACTOR
 
     def __init__(self, config: SpeechLayerConfig | None = None, **kw) -> None:
         self.cfg = config or SpeechLayerConfig(**kw)

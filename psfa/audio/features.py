@@ -169,22 +169,19 @@ def fit_frames(features: np.ndarray, frames: int, silence: np.ndarray) -> np.nda
     return np.concatenate([features, pad], axis=0)
 
 
-def _builtin(name: str, **kw):
-    if name == "logmel":
-        return LogMel(**kw)
-    if name == "logmelcmn":
-        return LogMel(cmn=True, **kw)
-    if name == "phones":
-        return Phones(**kw)
-    if name == "speechemb":
-        return SpeechEmbedding(**kw)
-    if name == "speechmid":
-        return SpeechLayer(**kw)
-    if name == "speechmidcmn":
-        return SpeechLayer(cmn=True, **kw)
-    if name == "phonectc":
-        return PhoneCtc(**kw)
-    return None
+#: Built-in featurizers by name: ``(class, fixed settings)``; keyword arguments of :func:`get_featurizer`
+#: go to the class besides the fixed settings.
+BUILTIN: dict[str, tuple[type, dict]] = {
+    "logmel": (LogMel, {}), "logmelcmn": (LogMel, {"cmn": True}), "phones": (Phones, {}),
+    "phonectc": (PhoneCtc, {}), "speechemb": (SpeechEmbedding, {}), "speechmid": (SpeechLayer, {}),
+    "speechmidcmn": (SpeechLayer, {"cmn": True}),
+}
+
+
+def extractor(part: str) -> str | None:
+    """The pretrained model (with its licence) that built-in featurizer ``part`` runs; None for one computed
+    by this project's own code; raises KeyError for a name that is not built in (a plug-in)."""
+    return getattr(BUILTIN[part][0], "EXTRACTOR", None)
 
 
 def get_featurizer(name: str, **kw) -> Featurizer:
@@ -197,14 +194,16 @@ def get_featurizer(name: str, **kw) -> Featurizer:
         raise UserError(f"empty featurizer name {name!r}")
     built = []
     for part in parts:
-        feat = _builtin(part, **(kw if len(parts) == 1 else {}))
-        if feat is None:
-            eps = {ep.name: ep for ep in entry_points(group="psfa.featurizers")}
-            if part not in eps:
-                raise UserError(f"unknown featurizer {part!r}; available: logmel, logmelcmn, phones, phonectc, speechemb, speechmid, speechmidcmn, "
-                                f"{', '.join(sorted(eps)) or '(no plug-ins installed)'}")
-            feat = eps[part].load()(**(kw if len(parts) == 1 else {}))
-        built.append(feat)
+        given = kw if len(parts) == 1 else {}
+        if part in BUILTIN:
+            cls, fixed = BUILTIN[part]
+            built.append(cls(**fixed, **given))
+            continue
+        eps = {ep.name: ep for ep in entry_points(group="psfa.featurizers")}
+        if part not in eps:
+            raise UserError(f"unknown featurizer {part!r}; available: {', '.join(BUILTIN)}, "
+                            f"{', '.join(sorted(eps)) or '(no plug-ins installed)'}")
+        built.append(eps[part].load()(**given))
     return built[0] if len(built) == 1 else Concat(built)
 
 

@@ -71,6 +71,7 @@ class PhoneCtc:
     """``(S,)`` 16 kHz -> ``(F, 191)`` clipped, rescaled phone log-probabilities at 50 fps (module docstring)."""
 
     fps = FEATURE_FPS
+    EXTRACTOR = "the CTC phoneme recogniser inside the `hama` wheel (Apache-2.0; the wheel names no training data)"
 
     def __init__(self, config: PhoneCtcConfig | None = None, **kw) -> None:
         self.cfg = config or PhoneCtcConfig(**kw)

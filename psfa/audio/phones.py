@@ -64,6 +64,7 @@ class Phones:
     """One-hot phones at 50 fps (``dim`` 40, see :data:`PHONES`)."""
 
     fps = FEATURE_FPS
+    EXTRACTOR = "pocketsphinx's US English acoustic model and dictionary (BSD-style licence)"
 
     def __init__(self, config: PhonesConfig | None = None, **kw) -> None:
         self.cfg = config or PhonesConfig(**kw)
