@@ -12,7 +12,7 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,9 +36,9 @@ from psfa.topology import get_topology
 from psfa.tracking import track
 from psfa.tracking.asr import transcribe
 from psfa.tracking.recording import Recording
-from psfa.training.blend import blend_weights
+from psfa.training.blend import average_weights, blend_weights
 from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta, write_model_state
-from psfa.training.loop import train
+from psfa.training.loop import TrainResult, train
 from psfa.training.presets import get_preset
 
 log = logging.getLogger(__name__)
@@ -134,14 +134,26 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
         corpora += [c for c in aux if c.topology == rec.topology]
     report("prepare", 1.0)
     out = work_dir / "model"
-    result = train(config, corpora, out, init=init, subjects=[subject_id] if config.subject_only else None,
-                   progress=_stage(progress, "train", 0.35, 0.95), device=device, identity=rec.identity, threads=threads,
-                   extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source})
+    members = max(1, config.soup) if init is not None else 1
+    runs = []
+    for k in range(members):  # member k: seed + k, a share of the time cap; member 0 is the checkpoint
+        member = replace(config, seed=config.seed + k,
+                         max_seconds=None if config.max_seconds is None else config.max_seconds / members)
+        runs.append(train(member, corpora, out if k == 0 else work_dir / f"model-{k}", init=init,
+                          subjects=[subject_id] if config.subject_only else None,
+                          progress=_stage(progress, "train", 0.35 + 0.6 * k / members, 0.35 + 0.6 * (k + 1) / members),
+                          device=device, identity=rec.identity, threads=threads,
+                          extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source}))
+    result = _combined(runs)
     style_report = _stage(progress, "style", 0.95, 1.0)
     style_report("style", 0.0)
     anchor = None
-    if init is not None and (config.pose_anchor > 0 or config.weight_share < 1):
+    if init is not None and (config.pose_anchor > 0 or config.weight_share < 1 or members > 1):
         base, enrolled = load_checkpoint(init), load_checkpoint(out)
+        if members > 1:
+            average_weights(enrolled.model, [load_checkpoint(r.checkpoint_dir).model for r in runs[1:]])
+            for r in runs[1:]:
+                shutil.rmtree(r.checkpoint_dir, ignore_errors=True)
         if config.weight_share < 1:
             blend_weights(base.model, enrolled.model, config.weight_share)
         if config.pose_anchor > 0:
@@ -151,6 +163,8 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
     if config.weight_share < 1:
         metrics["weight_share"] = config.weight_share
+    if members > 1:
+        metrics["soup"] = members
     if anchor is not None:  # what enroll took back, per vertex (mm)
         size = np.linalg.norm(anchor, axis=-1)
         metrics["pose_anchor"] = {"share": config.pose_anchor, "mean_mm": round(float(size.mean()), 4),
@@ -175,6 +189,18 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
     atomic_write_json(out / "style.json", style_document(code, out, subject_id))
     style_report("style", 1.0)
     return EnrollResult(checkpoint_dir=out, style_code=code, metrics=metrics, quality=dict(rec.quality))
+
+
+def _combined(runs: list[TrainResult]) -> TrainResult:
+    """One result for the fine-tunes of a soup: the first one's loss metrics, steps and time summed."""
+    if len(runs) == 1:
+        return runs[0]
+    seconds = sum(r.seconds for r in runs)
+    windows = sum(r.windows_per_second * r.seconds for r in runs)
+    return TrainResult(checkpoint_dir=runs[0].checkpoint_dir, metrics=runs[0].metrics, seconds=seconds,
+                       steps=sum(r.steps for r in runs), windows_per_second=windows / max(seconds, 1e-9),
+                       planned_steps=sum(r.planned_steps for r in runs),
+                       stopped_by="time" if any(r.stopped_by == "time" for r in runs) else "schedule")
 
 
 def closure_shape(rec: Recording) -> ClosureShape | None:

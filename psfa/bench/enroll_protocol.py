@@ -92,6 +92,9 @@ class EnrollProtocolConfig:
     """Preset fields changed for a schedule study (e.g. ``(("max_steps", 500),)``); none = the service."""
     transcript_closures: bool = False
     """Animate with the validation clip's transcript (lips closed on its /p b m/; see the module docstring)."""
+    ensembles: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    """Output ensembles scored beside the bases, as (name, member bases of this run): the person's
+    enrolled models on those bases animate the same audio and their displacements are averaged."""
 
 
 def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = PROTOCOL
@@ -148,13 +151,31 @@ def _training_fit(person: ProtocolPerson, cache: Path, topology, reference) -> _
     return _scored_clip(concat_recordings([load_source(s, cache) for s in person.train]), topology, reference)
 
 
-def _predict(ck, feat, style, audio: np.ndarray, frames: int) -> np.ndarray:
-    windows, t = audio_to_windows(audio, feat, width=ck.model.config.audio.window)
+@dataclass(frozen=True)
+class _Member:
+    """One enrolled model of a person: checkpoint, its featurizer and the person's style code."""
+
+    ck: Any
+    feat: Any
+    style: np.ndarray
+
+
+#: what animates a person: one enrolled model, or several whose displacements are averaged
+_Enrolled = tuple[_Member, ...]
+
+
+def _predict_one(m: _Member, audio: np.ndarray, frames: int) -> np.ndarray:
+    windows, t = audio_to_windows(audio, m.feat, width=m.ck.model.config.audio.window)
     t = min(t, frames)
-    pred = generate(ck.model, windows[:t], style, feat.silence, precision="fp32")
+    pred = generate(m.ck.model, windows[:t], m.style, m.feat.silence, precision="fp32")
     if len(pred) < frames:  # audio a frame shorter than the video: hold the last pose
         pred = np.concatenate([pred, np.repeat(pred[-1:], frames - len(pred), 0)])
     return pred
+
+
+def _predict(members: _Enrolled, audio: np.ndarray, frames: int) -> np.ndarray:
+    """Displacements ``(frames, N, 3)``: the mean over the members' predictions."""
+    return np.mean([_predict_one(m, audio, frames) for m in members], axis=0)
 
 
 #: the enroll job's metrics the protocol keeps per person
@@ -183,9 +204,9 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
     return load_checkpoint(res.checkpoint_dir), np.asarray(res.style_code, np.float32), info
 
 
-def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float | None, rng,
+def _score_all(members: _Enrolled, vals: list[_Validation], topology, noise: float | None, rng,
                raw: bool = False, breakdown: bool = False, closures: bool = False) -> tuple[dict, list]:
-    """Pooled scores of one model + style over the validation clips (and the predictions); ``raw``:
+    """Pooled scores of one enrolled model (or ensemble) over the validation clips (and the predictions); ``raw``:
     the clips' audio as recorded, without their offset correction; ``breakdown``: with
     :func:`~psfa.bench.metrics.error_breakdown` (pooled) under ``"breakdown"``; ``closures``: animated
     with the clip's transcript (:func:`psfa.pipeline.close_bilabials`)."""
@@ -193,10 +214,10 @@ def _score_all(ck, feat, style, vals: list[_Validation], topology, noise: float 
     for v in vals:
         audio = v.rec.audio if raw else v.audio
         audio = audio if noise is None else add_noise(audio, noise, rng, "white")
-        pred = _predict(ck, feat, style, audio, v.rec.num_frames)
+        pred = _predict(members, audio, v.rec.num_frames)
         if closures and v.rec.transcript:  # the clean audio's /p b m/ are aligned once, in _validation
             spans = v.spans if noise is None and not raw else None
-            pred = close_bilabials(pred, audio, v.rec.transcript, ck, spans)[0]
+            pred = close_bilabials(pred, audio, v.rec.transcript, members[0].ck, spans)[0]
         preds.append(pred)
         per.append((M.motion_scores(pred, v.rec.displacements, v.rec.identity, topology, v.keep),
                     M.error_breakdown(pred, v.rec.displacements, topology, v.keep) if breakdown else {}))
@@ -233,7 +254,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
     reference = _offset_reference(cfg)
     vals: dict[str, list[_Validation]] = {}
     fits: dict[str, _Validation] = {}
-    enrolled: dict[str, dict[str, tuple]] = {}
+    enrolled: dict[str, dict[str, tuple[_Enrolled, dict]]] = {}
     total = len(bases) * len(persons)
     step = 0
     for bname, base in bases.items():
@@ -246,7 +267,18 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
             if person.subject_id not in vals:
                 vals[person.subject_id] = _validation(person, cache, topology, reference)
                 fits[person.subject_id] = _training_fit(person, cache, topology, reference)
-            enrolled[bname][person.subject_id] = (ck, style, info)
+            enrolled[bname][person.subject_id] = ((_Member(ck, get_featurizer(ck.featurizer), style),), info)
+    names = dict(bases)
+    for ename, members in cfg.ensembles:
+        unknown = [m for m in members if m not in bases]
+        if unknown or ename in bases:
+            raise UserError(f"ensemble {ename!r}: its name is a base's, or a member is not a base of this run: "
+                            f"{', '.join(unknown) or ename}")
+        names[ename] = Path("+".join(members))
+        enrolled[ename] = {s: (sum((enrolled[m][s][0] for m in members), ()),
+                               _ensemble_info([enrolled[m][s][1] for m in members], members))
+                           for s in enrolled[members[0]]}
+    results["bases"] = {k: str(v) for k, v in names.items()}
     rng = np.random.default_rng(0)
     assert topology is not None  # set by the first enrolment
     for person in persons:
@@ -257,25 +289,23 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                  "bilabial_segments": sum(len(x.spans) for x in v), "val_offset": [x.offset for x in v],
                  "bases": {}}
         curves = {}
-        for bname in bases:
-            ck, style, info = enrolled[bname][person.subject_id]
-            feat = get_featurizer(ck.featurizer)
+        for bname in names:
+            model, info = enrolled[bname][person.subject_id]
             tc = cfg.transcript_closures
-            clean, preds = _score_all(ck, feat, style, v, topology, None, rng, breakdown=True, closures=tc)
-            raw, _ = _score_all(ck, feat, style, v, topology, None, rng, raw=True, closures=tc)
-            noisy, _ = _score_all(ck, feat, style, v, topology, cfg.noise_snr_db, rng, closures=tc)
-            fit, _ = _score_all(ck, feat, style, [fits[person.subject_id]], topology, None, rng, closures=tc)
+            clean, preds = _score_all(model, v, topology, None, rng, breakdown=True, closures=tc)
+            raw, _ = _score_all(model, v, topology, None, rng, raw=True, closures=tc)
+            noisy, _ = _score_all(model, v, topology, cfg.noise_snr_db, rng, closures=tc)
+            fit, _ = _score_all(model, [fits[person.subject_id]], topology, None, rng, closures=tc)
             thr = M.closure_threshold([x.gt_gap for x in v], [x.spans for x in v])
             closure = M.closure_metrics([M.lip_gap(p, x.rec.identity, topology) for p, x in zip(preds, v)],
                                         [x.gt_gap for x in v], [x.spans for x in v], thr.threshold_mm)
             others = {}
-            for q, (ck_q, style_q, _) in enrolled[bname].items():
+            for q, (model_q, _) in enrolled[bname].items():
                 if q != person.subject_id:
-                    others[q] = _score_all(ck_q, get_featurizer(ck_q.featurizer), style_q, v, topology, None, rng,
-                                           closures=tc)[0]["avd_l"]
+                    others[q] = _score_all(model_q, v, topology, None, rng, closures=tc)[0]["avd_l"]
             other_mean = float(np.mean(list(others.values()))) if others else float("nan")
             entry["bases"][bname] = {
-                "enroll": info, "featurizer": ck.featurizer, "clean": clean, "raw": raw, "noisy": noisy, "fit": fit,
+                "enroll": info, "featurizer": "+".join(m.ck.featurizer for m in model), "clean": clean, "raw": raw, "noisy": noisy, "fit": fit,
                 "noisy_avd_l_change": noisy["avd_l"] / max(clean["avd_l"], 1e-9) - 1.0,
                 "closure": closure.to_dict(), "closure_threshold": thr.to_dict(),
                 "other_styles_avd_l": others, "own_style_gain": other_mean / max(clean["avd_l"], 1e-9) - 1.0,
@@ -286,7 +316,7 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                      100 * entry["bases"][bname]["own_style_gain"])
         entry["files"] = _plots(person, v[0], curves, topology, out_dir, cfg)
         results["persons"].append(entry)
-    for bname in bases:
+    for bname in names:
         rows = [p["bases"][bname] for p in results["persons"]]
         results["by_base"][bname] = {
             k: float(np.mean([r["clean"][k] for r in rows])) for k in ("ratio_l", "gap_corr", "gap_corr_best", "amp_ratio")}
@@ -300,6 +330,14 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         results["by_base"][bname]["breakdown"] = {
             k: float(np.mean([r["clean"]["breakdown"][k] for r in rows])) for k in rows[0]["clean"]["breakdown"]}
     return results
+
+
+def _ensemble_info(infos: list[dict], members: tuple[str, ...]) -> dict:
+    """The enroll figures of an ensemble: the first member's, with the training time summed."""
+    out = dict(infos[0], members=list(members))
+    secs = [i.get("train_seconds") for i in infos]
+    out["train_seconds"] = sum(secs) if all(x is not None for x in secs) else None
+    return out
 
 
 def finite_mean(values) -> float:

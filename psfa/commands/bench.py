@@ -51,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "another clip, compare with tracking and a static face (psfa/bench/data/enroll_protocol.json)")
     q.add_argument("--base", action="append", default=[], metavar="NAME=DIR",
                    help="with --enroll: a base model to enroll on (repeatable; default the shipped one)")
+    q.add_argument("--ensemble", action="append", default=[], metavar="NAME=A+B",
+                   help="with --enroll: also score the mean of the displacements of the models enrolled on bases "
+                        "A and B (names of --base; repeatable)")
     q.add_argument("--persons", default=None, help="with --enroll: comma-separated protocol person names")
     q.add_argument("--protocol", type=Path, default=None, metavar="FILE",
                    help="with --enroll: another protocol file (default psfa/bench/data/enroll_protocol.json; "
@@ -69,6 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: comma-separated parameter-name prefixes kept at the base model's values "
                         "while fine-tuning, e.g. audio_encoder (schedule study)")
     q.add_argument("--lr", type=float, default=None, help="with --enroll: fine-tuning learning rate (schedule study)")
+    q.add_argument("--seed", type=int, default=None,
+                   help="with --enroll: the fine-tune's seed (batch order, dropout; default the preset's 0)")
+    q.add_argument("--soup", type=int, default=None, metavar="N",
+                   help="with --enroll: fine-tune N copies (seeds seed..seed+N-1) and keep their mean weights")
+    q.add_argument("--grad-clip", type=float, default=None, metavar="NORM",
+                   help="with --enroll: clip the fine-tune's gradient norm to NORM (schedule study)")
     q.add_argument("--dropout", type=float, default=None, metavar="P",
                    help="with --enroll: the fine-tune's drop probability on every dropout (the base network's: 0.1)")
     q.add_argument("--anneal-to", type=float, default=None, metavar="F",
@@ -203,6 +212,18 @@ def _motion_override(args: argparse.Namespace):
     return with_loss_weights(get_preset("fast").motion, args.lip_weight, args.closure)
 
 
+def _ensembles(specs: list[str]) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``--ensemble NAME=A+B`` values as (name, members)."""
+    out = []
+    for spec in specs:
+        name, _, members = spec.partition("=")
+        parts = tuple(m.strip() for m in members.split("+") if m.strip())
+        if not name or len(parts) < 2:
+            raise UserError(f"--ensemble wants NAME=A+B with two or more base names, got {spec!r}")
+        out.append((name, parts))
+    return tuple(out)
+
+
 def run_enroll_quality(args: argparse.Namespace) -> int:
     import time
 
@@ -233,6 +254,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
         raise UserError(f"--dropout takes a probability within [0, 1), got {args.dropout}")
     if args.weight_share is not None and not 0.0 <= args.weight_share <= 1.0:
         raise UserError(f"--weight-share takes a share within 0..1, got {args.weight_share}")
+    ensembles = _ensembles(args.ensemble)
     data = _default_data(args)
     if data is None:
         raise UserError("the enroll protocol needs the shared data folder (../shared/data or --data)")
@@ -258,7 +280,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
-                                          ("frozen", frozen), ("lr", args.lr), ("pose_anchor", args.pose_anchor),
+                                          ("frozen", frozen), ("lr", args.lr), ("grad_clip", args.grad_clip), ("seed", args.seed), ("soup", args.soup),
+                                          ("pose_anchor", args.pose_anchor),
                                           ("weight_share", args.weight_share),
                                           ("anneal_to", args.anneal_to), ("dropout", args.dropout),
                                           ("augment", AugmentConfig() if args.augment else None))
@@ -268,7 +291,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     res = run_enroll_protocol(bases, persons, args.work or _default_work("enroll"), out,
                               EnrollProtocolConfig(threads=args.threads, overrides=overrides,
                                                    reuse_enrolled=args.reuse_enrolled,
-                                                   transcript_closures=args.transcript_closures),
+                                                   transcript_closures=args.transcript_closures,
+                                                   ensembles=ensembles),
                               progress=_progress_bar())
     res.update({"machine": machine, "notes": notes, "seconds": round(time.perf_counter() - t0, 1)})
     write_results(out / "results.json", res)

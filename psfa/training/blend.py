@@ -1,4 +1,4 @@
-"""Weight-space blend of a fine-tuned model with the base model it started from.
+"""Weight-space blends: a fine-tuned model with the base model it started from, and several fine-tunes.
 
 Fine-tuning on one recording session fits that session (its mean pose, its lighting, the speaker's
 mood that day) as well as the person. Keeping only a share of each weight's change, the way WiSE-FT
@@ -34,3 +34,23 @@ def blend_weights(base: JointModel, tuned: JointModel, share: float) -> None:
             if value.is_floating_point():
                 origin = start[name].to(value.device)
                 value.copy_(origin + share * (value - origin))
+
+
+def average_weights(target: JointModel, others: list[JointModel]) -> None:
+    """Set ``target``'s floating-point tensors to the mean over ``target`` and ``others`` in place.
+
+    For fine-tunes of one base model (one architecture, one basin of the loss): the weight average of
+    a few of them behaves like the average of their outputs at the cost of one network (a model soup,
+    Wortsman et al., "Model soups", ICML 2022). Integer buffers (counters) keep ``target``'s values.
+    """
+    state = target.state_dict()
+    parts = [m.state_dict() for m in others]
+    if any(p.keys() != state.keys() or any(p[k].shape != v.shape for k, v in state.items()) for p in parts):
+        raise ValueError("the models to average differ in architecture")
+    with torch.no_grad():
+        for name, value in state.items():
+            if value.is_floating_point():
+                total = value.clone()
+                for p in parts:
+                    total += p[name].to(value.device)
+                value.copy_(total / (1 + len(parts)))

@@ -263,8 +263,10 @@ def _summary(history: list[dict[str, float]]) -> dict:
     if not history:
         return {}
     tail = history[-max(1, min(len(history), 20)):]
-    keys = sorted({k for h in tail for k in h})
-    return {"first_loss": history[0].get("total"), "steps": len(history),
+    keys = sorted({k for h in tail for k in h} - {"grad_norm"})
+    norms = [h["grad_norm"] for h in history if "grad_norm" in h]
+    grad = {"grad_norm_median": float(np.median(norms)), "grad_norm_max": float(max(norms))} if norms else {}
+    return {"first_loss": history[0].get("total"), "steps": len(history), **grad,
             **{f"loss_{k}": float(np.mean([h[k] for h in tail if k in h])) for k in keys}}
 
 

@@ -87,6 +87,16 @@ class TrainConfig:
     dropout: float | None = None
     """Fine-tuning presets: the drop probability of every dropout of the base network while fine-tuning
     (None: the network's own, 0.1); a regulariser against fitting the subject's few seconds by heart."""
+    soup: int = 1
+    """Fine-tuning presets: enroll fine-tunes this many copies of the base model, with seeds ``seed``,
+    ``seed + 1``, ..., and keeps the mean of their weights, a "model soup" (Wortsman et al., ICML 2022):
+    one network at inference, with less of one run's batch order and dropout in it; costs ``soup`` x the
+    training time (``psfa.training.blend``). Measured in docs/benchmarks/quality-enroll-ensemble: it
+    shrinks the motion (the fine-tunes leave the base in different directions), so ``fast`` keeps 1."""
+    grad_clip: float | None = None
+    """Clip the global gradient norm to this before every step (None: no clipping; every step records
+    the norm it measured, ``grad_norm_median`` / ``grad_norm_max`` in the metrics). A schedule-study knob
+    (docs/benchmarks/quality-enroll-ensemble); ``fast`` does not clip."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""

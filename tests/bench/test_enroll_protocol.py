@@ -72,6 +72,10 @@ def test_a_bad_protocol_file_is_one_line_and_exit_2(tmp_path, capsys):
                  "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert "--dropout" in err and len(err.splitlines()) == 1
+    assert main(["bench", "quality", "--enroll", "--ensemble", "pair=shipped", "--data", str(tmp_path),
+                 "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--ensemble" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.shared_data
@@ -106,11 +110,41 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
                                                                         render_size=96, reuse_enrolled=True))
     first, second = res["persons"][0]["bases"]["shipped"], again["persons"][0]["bases"]["shipped"]
     assert second["enroll"]["reused"] and second["clean"]["avd_l"] == pytest.approx(first["clean"]["avd_l"])
+    _check_ensembles(shared_data, persons, tmp_path, first)
     res.update({"machine": {"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1,
                             "load_average_1m": 0.0}, "seconds": 1.0})
     text = enroll_markdown(res)
     assert "Grid A" in text and "static" in text and "oracle gain" in text and "In-sample fit" in text
     assert res["by_base"]["shipped"]["fit"]["ratio_l"] == pytest.approx(res["by_base"]["shipped"]["ratio_l"], rel=1e-5)
+
+
+def _check_ensembles(shared_data, persons, tmp_path, first: dict) -> None:
+    """An ensemble animates with the mean of its members' displacements; one of a model with itself
+    scores as the model does."""
+    from psfa.audio.features import get_featurizer
+    from psfa.bench.enroll_protocol import _Member, _predict
+    from psfa.pipeline import default_base_model
+    from psfa.training.checkpoint import load_checkpoint
+
+    (tmp_path / "work" / "again").symlink_to(tmp_path / "work" / "shipped")
+    base = default_base_model()
+    both = run_enroll_protocol({"shipped": base, "again": base}, persons, tmp_path / "work", tmp_path / "out3",
+                               EnrollProtocolConfig(preset="tiny", render_seconds=1.0, render_size=96,
+                                                    reuse_enrolled=True, ensembles=(("pair", ("shipped", "again")),)))
+    pair = both["persons"][0]["bases"]["pair"]
+    assert pair["enroll"]["members"] == ["shipped", "again"] and "pair" in both["by_base"]
+    assert pair["clean"]["avd_l"] == pytest.approx(first["clean"]["avd_l"], rel=1e-5)
+    assert set(pair["other_styles_avd_l"]) == {persons[1].subject_id}
+    members = []
+    for p in persons:  # two different enrolled models (one per person), each in its own style
+        ck = load_checkpoint(tmp_path / "work" / "shipped" / p.subject_id / "model")
+        style = np.asarray(json.loads((tmp_path / "work" / "shipped" / p.subject_id / "model" / "style.json")
+                                      .read_text())["style_code"], np.float32)
+        members.append(_Member(ck, get_featurizer(ck.featurizer), style))
+    audio = np.random.default_rng(1).normal(0, 0.05, 16000).astype(np.float32)
+    a, b = _predict(members[:1], audio, 25), _predict(members[1:], audio, 25)
+    assert not np.allclose(a, b)
+    np.testing.assert_allclose(_predict(tuple(members), audio, 25), (a + b) / 2, rtol=1e-5, atol=1e-6)
 
 
 def _fake_run(base: str, persons=("a", "b")) -> dict:

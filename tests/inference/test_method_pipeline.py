@@ -114,3 +114,44 @@ def test_blend_weights_checks_its_share_and_the_architecture():
     assert all((before[k] == v).all() for k, v in b.state_dict().items())
     blend_weights(a, b, 0.0)
     assert all((a.state_dict()[k] == v).all() for k, v in b.state_dict().items())
+
+
+def test_a_soup_enrollment_keeps_the_mean_weights_of_its_seeded_fine_tunes(recording, tmp_path):
+    """``soup`` 2: the enrolled model's weights are the mean of the fine-tunes with seeds 0 and 1 (each
+    deterministic, run alone to compare), the members' folders are gone, and the metrics count both runs."""
+    from psfa.pipeline import enroll
+    from psfa.training.checkpoint import load_checkpoint
+
+    base = enroll(recording, tmp_path / "base", preset="tiny", threads=1).checkpoint_dir
+    tune = {"init": "base", "max_steps": 8, "lr": 3e-2}
+    one = [enroll(recording, tmp_path / f"seed{s}", preset="tiny", base_model=base, threads=1,
+                  correct_av_offset=False, overrides={**tune, "seed": s}) for s in (0, 1)]
+    soup = enroll(recording, tmp_path / "soup", preset="tiny", base_model=base, threads=1, correct_av_offset=False,
+                  overrides={**tune, "soup": 2})
+    assert soup.metrics["soup"] == 2 and "soup" not in one[0].metrics
+    assert soup.metrics["steps"] == 16 and soup.metrics["steps_planned"] == 16 and soup.metrics["budget_met"]
+    assert sorted(p.name for p in (tmp_path / "soup").iterdir() if p.name.startswith("model")) == ["model"]
+    states = [load_checkpoint(r.checkpoint_dir).model.state_dict() for r in (*one, soup)]
+    differ = 0
+    for name, value in states[2].items():
+        if value.is_floating_point():
+            np.testing.assert_allclose(value.numpy(), ((states[0][name] + states[1][name]) / 2).numpy(),
+                                       atol=1e-6, err_msg=name)
+            differ += int(not np.allclose(states[0][name].numpy(), states[1][name].numpy()))
+    assert differ > 10  # the two seeds fine-tuned differently, so the mean is neither of them
+
+
+def test_average_weights_checks_the_architecture():
+    from psfa.models.joint import build_model
+    from psfa.topology import get_topology
+    from psfa.training.blend import average_weights
+    from psfa.training.presets import get_preset
+
+    topo = get_topology("mediapipe468")
+    make = lambda cfg: build_model(cfg, topo.template, topo.triangles)  # noqa: E731
+    a, b = make(get_preset("tiny").model), make(get_preset("tiny").model)
+    with pytest.raises(ValueError, match="architecture"):
+        average_weights(a, [make(get_preset("fast").model)])
+    expect = {k: (v + b.state_dict()[k]) / 2 for k, v in a.state_dict().items() if v.is_floating_point()}
+    average_weights(a, [b])
+    assert all(np.allclose(a.state_dict()[k].numpy(), v.numpy()) for k, v in expect.items())

@@ -43,6 +43,25 @@ def test_two_tiny_steps_lower_the_loss(synth_corpus, topology, motion):
     assert after < before
 
 
+def test_a_clipped_step_moves_the_weights_no_further_than_its_norm_allows(synth_corpus, topology):
+    """With ``grad_clip`` the gradient an SGD step applies has at most that norm; the step reports the
+    norm it measured before clipping."""
+    cfg = get_preset("tiny")
+    seed_everything(0)
+    sampler = make_sampler([synth_corpus], get_featurizer(cfg.featurizer), cfg, None)
+    model, cfg = initial_model(cfg, [synth_corpus], topology, len(sampler.subjects), None, None)
+    batch = next(iter(sampler))
+    lips = torch.as_tensor(topology.lip_pairs)
+    before = [p.detach().clone() for p in model.parameters()]
+    free = train_step(model, batch, cfg, torch.optim.SGD(model.parameters(), lr=0.0), lips)
+    limit = free["grad_norm"] / 10
+    assert limit > 0
+    clipped = train_step(model, batch, replace(cfg, grad_clip=limit), torch.optim.SGD(model.parameters(), lr=1.0), lips)
+    moved = torch.sqrt(sum(((p.detach() - b) ** 2).sum() for p, b in zip(model.parameters(), before)))
+    assert clipped["grad_norm"] > limit
+    assert float(moved) == pytest.approx(limit, rel=1e-3)
+
+
 def test_train_writes_checkpoint_and_resumes(synth_corpus, tmp_path):
     out = tmp_path / "ck"
     seen = []
