@@ -231,7 +231,8 @@ _CURRENT_REPORTS = ("quality-enroll-anchor-share", "quality-enroll-audio-window"
                     "quality-enroll-base-lip", "quality-enroll-base-longer", "quality-enroll-closures",
                     "quality-enroll-flite", "quality-enroll-flite-2", "quality-enroll-lr", "quality-enroll-replay",
                     "quality-enroll-weight-share", "quality-enroll-fit", "quality-enroll-fit/length",
-                    "quality-enroll-layer", "quality-enroll-cmn", "quality-enroll-phonectc")
+                    "quality-enroll-layer", "quality-enroll-cmn", "quality-enroll-phonectc",
+                    "quality-enroll-ensemble")
 
 
 @pytest.mark.parametrize("folder", _CURRENT_REPORTS)
