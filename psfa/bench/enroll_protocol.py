@@ -180,7 +180,7 @@ def _predict(members: _Enrolled, audio: np.ndarray, frames: int) -> np.ndarray:
 
 #: the enroll job's metrics the protocol keeps per person
 _ENROLL_INFO = ("steps", "steps_planned", "train_seconds", "windows_per_second", "subject_seconds", "budget_met",
-                "av_offset", "pose_anchor", "weight_share")
+                "av_offset", "pose_anchor", "weight_share", "soup")
 
 
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
@@ -206,8 +206,8 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
 
 def _score_all(members: _Enrolled, vals: list[_Validation], topology, noise: float | None, rng,
                raw: bool = False, breakdown: bool = False, closures: bool = False) -> tuple[dict, list]:
-    """Pooled scores of one enrolled model (or ensemble) over the validation clips (and the predictions); ``raw``:
-    the clips' audio as recorded, without their offset correction; ``breakdown``: with
+    """Pooled scores of one enrolled model (or ensemble) over the validation clips (and the
+    predictions); ``raw``: the clips' audio as recorded, without their offset correction; ``breakdown``: with
     :func:`~psfa.bench.metrics.error_breakdown` (pooled) under ``"breakdown"``; ``closures``: animated
     with the clip's transcript (:func:`psfa.pipeline.close_bilabials`)."""
     per, preds = [], []
@@ -305,7 +305,8 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                     others[q] = _score_all(model_q, v, topology, None, rng, closures=tc)[0]["avd_l"]
             other_mean = float(np.mean(list(others.values()))) if others else float("nan")
             entry["bases"][bname] = {
-                "enroll": info, "featurizer": "+".join(m.ck.featurizer for m in model), "clean": clean, "raw": raw, "noisy": noisy, "fit": fit,
+                "enroll": info, "featurizer": "+".join(m.ck.featurizer for m in model),
+                "clean": clean, "raw": raw, "noisy": noisy, "fit": fit,
                 "noisy_avd_l_change": noisy["avd_l"] / max(clean["avd_l"], 1e-9) - 1.0,
                 "closure": closure.to_dict(), "closure_threshold": thr.to_dict(),
                 "other_styles_avd_l": others, "own_style_gain": other_mean / max(clean["avd_l"], 1e-9) - 1.0,

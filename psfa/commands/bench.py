@@ -280,8 +280,8 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
     frozen = tuple(p.strip() for p in args.freeze.split(",") if p.strip()) if args.freeze else None
     overrides = tuple((k, v) for k, v in (("max_steps", args.steps), ("max_seconds", args.max_seconds),
                                           ("corpus_repeats", repeat), ("motion", _motion_override(args)),
-                                          ("frozen", frozen), ("lr", args.lr), ("grad_clip", args.grad_clip), ("seed", args.seed), ("soup", args.soup),
-                                          ("pose_anchor", args.pose_anchor),
+                                          ("frozen", frozen), ("lr", args.lr), ("grad_clip", args.grad_clip),
+                                          ("seed", args.seed), ("soup", args.soup), ("pose_anchor", args.pose_anchor),
                                           ("weight_share", args.weight_share),
                                           ("anneal_to", args.anneal_to), ("dropout", args.dropout),
                                           ("augment", AugmentConfig() if args.augment else None))

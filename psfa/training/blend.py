@@ -39,9 +39,10 @@ def blend_weights(base: JointModel, tuned: JointModel, share: float) -> None:
 def average_weights(target: JointModel, others: list[JointModel]) -> None:
     """Set ``target``'s floating-point tensors to the mean over ``target`` and ``others`` in place.
 
-    For fine-tunes of one base model (one architecture, one basin of the loss): the weight average of
-    a few of them behaves like the average of their outputs at the cost of one network (a model soup,
-    Wortsman et al., "Model soups", ICML 2022). Integer buffers (counters) keep ``target``'s values.
+    For fine-tunes of one base model (one architecture): a model soup (Wortsman et al., "Model soups",
+    ICML 2022), meant to act like the mean of their outputs at the cost of one network. Measured on
+    enroll fine-tunes it does not: their weight changes point different ways, so the mean lies nearer
+    the base and moves less (docs/benchmarks/quality-enroll-ensemble). Integer buffers keep ``target``'s.
     """
     state = target.state_dict()
     parts = [m.state_dict() for m in others]
