@@ -38,9 +38,12 @@ def enqueue(celery: Celery, job: Job, registry: Registry | None = None) -> bool:
 
     Without ``registry`` a broker error propagates. With it, the error is logged, the job is marked
     ``unpublished`` (it stays ``queued``) and False is returned: the worker janitor publishes it later."""
+    # kombu's redis transport, publishing on a connection that a broker restart tore down, raises
+    # AttributeError ('NoneType' object has no attribute 'client'): the message was not sent either
+    unsent: tuple[type[BaseException], ...] = (*broker_errors(celery), AttributeError)
     try:
         celery.send_task(task_for_kind(job.kind), args=[job.id], queue=job.queue)
-    except broker_errors(celery) as e:
+    except unsent as e:
         if registry is None:
             raise
         log.warning("broker unreachable: %s job %s stays queued, to be published again (%s: %s)",

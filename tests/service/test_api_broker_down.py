@@ -63,6 +63,35 @@ def test_a_job_posted_while_the_broker_is_down_is_accepted_and_published_later(d
     assert jobstate.resend_stale_queued(registry, None) == []
 
 
+class _TornConnection(_Recorder):
+    """Its first publish fails as kombu's redis transport does on a connection that a broker restart
+    tore down (seen in the Redis-restart chaos test: the heartbeat's resend raised it and the job, its
+    ``unpublished`` mark already cleared, waited for ``queued_resend_s``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.failures = 1
+
+    def send_task(self, name, args, queue):
+        if self.failures:
+            self.failures -= 1
+            raise AttributeError("'NoneType' object has no attribute 'client'")
+        super().send_task(name, args, queue)
+
+
+def test_a_resend_that_fails_on_a_torn_connection_is_tried_again_next_beat(down) -> None:
+    r = down.client.post("/v1/animations", headers=down.h(), json={"text": "hello", "subject_id": "sub_ok"})
+    job_id = r.json()["id"]
+    registry = down.app.state.registry
+    celery = _TornConnection()
+    requeue_lost(registry, celery, resend_queued_after_s=900)  # the broker is back, the publish fails
+    with registry.session() as s:
+        assert s.get(Job, job_id).progress_stage == "unpublished" and celery.sent == []
+    assert requeue_lost(registry, celery, resend_queued_after_s=900) == [job_id] and celery.sent == [job_id]
+    with registry.session() as s:
+        assert s.get(Job, job_id).progress_stage == "queued"
+
+
 def test_a_subject_posted_while_the_broker_is_down_is_201(down, media) -> None:
     with open(media["ok_video"], "rb") as f:
         r = down.client.post("/v1/subjects", headers=down.h(), data={"name": "ann", "preset": "tiny"},
