@@ -248,13 +248,20 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
     report = progress or (lambda stage, fraction: None)
     cache = Path(work_dir) / "recordings"
     out_dir.mkdir(parents=True, exist_ok=True)
-    results: dict = {"config": asdict(cfg), "bases": {k: str(v) for k, v in bases.items()}, "persons": [],
-                     "by_base": {}}
+    names = {k: str(v) for k, v in bases.items()}  # every base, then every ensemble of them
+    for ename, members in cfg.ensembles:  # checked before any enrollment, not after an hour of it
+        unknown = [m for m in members if m not in bases]
+        if unknown or ename in names:
+            raise UserError(f"ensemble {ename!r}: its name is a base's, or a member is not a base of this run: "
+                            f"{', '.join(unknown) or ename}")
+        names[ename] = "+".join(members)
+    results: dict = {"config": asdict(cfg), "bases": names, "persons": [], "by_base": {}}
     topology = None
     reference = _offset_reference(cfg)
     vals: dict[str, list[_Validation]] = {}
     fits: dict[str, _Validation] = {}
     enrolled: dict[str, dict[str, tuple[_Enrolled, dict]]] = {}
+    feats: dict[str, Any] = {}  # one featurizer per name, loaded once (the recogniser's is an ONNX session)
     total = len(bases) * len(persons)
     step = 0
     for bname, base in bases.items():
@@ -267,18 +274,13 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
             if person.subject_id not in vals:
                 vals[person.subject_id] = _validation(person, cache, topology, reference)
                 fits[person.subject_id] = _training_fit(person, cache, topology, reference)
-            enrolled[bname][person.subject_id] = ((_Member(ck, get_featurizer(ck.featurizer), style),), info)
-    names = dict(bases)
+            if ck.featurizer not in feats:
+                feats[ck.featurizer] = get_featurizer(ck.featurizer)
+            enrolled[bname][person.subject_id] = ((_Member(ck, feats[ck.featurizer], style),), info)
     for ename, members in cfg.ensembles:
-        unknown = [m for m in members if m not in bases]
-        if unknown or ename in bases:
-            raise UserError(f"ensemble {ename!r}: its name is a base's, or a member is not a base of this run: "
-                            f"{', '.join(unknown) or ename}")
-        names[ename] = Path("+".join(members))
         enrolled[ename] = {s: (sum((enrolled[m][s][0] for m in members), ()),
                                _ensemble_info([enrolled[m][s][1] for m in members], members))
                            for s in enrolled[members[0]]}
-    results["bases"] = {k: str(v) for k, v in names.items()}
     rng = np.random.default_rng(0)
     assert topology is not None  # set by the first enrolment
     for person in persons:

@@ -15,6 +15,12 @@ import torch
 from psfa.models.joint import JointModel
 
 
+def _check_same_architecture(a: dict, b: dict, message: str) -> None:
+    """Raise ``ValueError(message)`` unless the state dicts ``a`` and ``b`` have the same tensor names and shapes."""
+    if a.keys() != b.keys() or any(a[k].shape != v.shape for k, v in b.items()):
+        raise ValueError(message)
+
+
 def blend_weights(base: JointModel, tuned: JointModel, share: float) -> None:
     """Set ``tuned``'s floating-point tensors to ``base + share * (tuned - base)`` in place.
 
@@ -27,8 +33,7 @@ def blend_weights(base: JointModel, tuned: JointModel, share: float) -> None:
         return
     start = base.state_dict()
     state = tuned.state_dict()
-    if start.keys() != state.keys() or any(start[k].shape != v.shape for k, v in state.items()):
-        raise ValueError("the fine-tuned model and its base differ in architecture")
+    _check_same_architecture(start, state, "the fine-tuned model and its base differ in architecture")
     with torch.no_grad():
         for name, value in state.items():
             if value.is_floating_point():
@@ -46,8 +51,8 @@ def average_weights(target: JointModel, others: list[JointModel]) -> None:
     """
     state = target.state_dict()
     parts = [m.state_dict() for m in others]
-    if any(p.keys() != state.keys() or any(p[k].shape != v.shape for k, v in state.items()) for p in parts):
-        raise ValueError("the models to average differ in architecture")
+    for part in parts:
+        _check_same_architecture(part, state, "the models to average differ in architecture")
     with torch.no_grad():
         for name, value in state.items():
             if value.is_floating_point():

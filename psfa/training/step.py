@@ -146,7 +146,6 @@ def train_step(model: JointModel, batch, config: TrainConfig, optimizer: torch.o
     total, parts = joint_loss(two_pass_forward(model, batch, config), batch, config, lip_pairs, model.history)
     total.backward()
     limit = config.grad_clip if config.grad_clip is not None else float("inf")  # inf: measured, not clipped
-    grads = [p for p in model.parameters() if p.grad is not None]
-    parts["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(grads, limit))
+    parts["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(), limit))  # skips frozen ones
     optimizer.step()
     return parts
