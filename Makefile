@@ -41,7 +41,7 @@ $(SYSSTAMP):
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev,phonectc]'
+	$(PY) -m pip install -q -e '.[dev]'
 	# mediapipe depends on the GUI build of opencv-contrib-python, which shares the cv2/ folder with
 	# the headless build and needs libGL; reinstalling the headless build over it makes cv2 headless.
 	$(PY) -m pip install -q --force-reinstall --no-deps opencv-contrib-python-headless==4.11.0.86

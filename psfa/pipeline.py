@@ -12,6 +12,7 @@ import json
 import logging
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -27,6 +28,8 @@ from psfa.errors import InputMediaError, UserError
 from psfa.export.animation import Animation
 from psfa.files import atomic_write_json
 from psfa.inference.closures import ClosureShape, apply_closures, self_shape
+from psfa.inference.companion import COMPANION, Companion, average, load_companion
+from psfa.inference.companion import predict as companion_predict
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
 from psfa.inference.style import extract_style
@@ -39,7 +42,7 @@ from psfa.tracking.recording import Recording
 from psfa.training.blend import average_weights, blend_weights
 from psfa.training.checkpoint import TopologyMismatchError, load_checkpoint, read_meta, write_model_state
 from psfa.training.loop import TrainResult, train
-from psfa.training.presets import get_preset
+from psfa.training.presets import TrainConfig, get_preset
 
 log = logging.getLogger(__name__)
 
@@ -134,42 +137,34 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
         corpora += [c for c in aux if c.topology == rec.topology]
     report("prepare", 1.0)
     out = work_dir / "model"
-    members = max(1, config.soup) if init is not None else 1
-    runs = []
-    for k in range(members):  # member k: seed + k, a share of the time cap; member 0 is the checkpoint
-        member = replace(config, seed=config.seed + k,
-                         max_seconds=None if config.max_seconds is None else config.max_seconds / members)
-        runs.append(train(member, corpora, out if k == 0 else work_dir / f"model-{k}", init=init,
-                          subjects=[subject_id] if config.subject_only else None,
-                          progress=_stage(progress, "train", 0.35 + 0.6 * k / members, 0.35 + 0.6 * (k + 1) / members),
-                          device=device, identity=rec.identity, threads=threads,
-                          extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source}))
-    result = _combined(runs)
+    fits = [_Fit(config, init, out, "model")]
+    companion = _companion_base(config, init, rec.topology)
+    if companion is not None and config.companion_lr is not None:  # its own lr, the rest of the preset
+        fits.append(_Fit(replace(config, lr=config.companion_lr, companion_lr=None), companion, out / COMPANION,
+                         COMPANION))
+    runs: list[TrainResult] = []
+    done: list[tuple[list[float], dict]] = []
+    for i, fit in enumerate(fits):
+        lo, hi = 0.35 + 0.6 * i / len(fits), 0.35 + 0.6 * (i + 1) / len(fits)
+        fit_runs, extra = _fine_tune(fit, len(fits), corpora, subject_corpus, subject_id, rec, work_dir,
+                                     _stage(progress, "train", lo, hi), device, threads)
+        runs += fit_runs
+        code, fit_metrics = _subject_style_and_metrics(fit.out, subject_corpus, subject_id)
+        fit_metrics.update(extra)
+        done.append((code, fit_metrics))
+        if i > 0:  # the companion keeps its own style code beside its weights (psfa.inference.companion)
+            result_i = _combined(fit_runs)
+            fit_metrics.update({"base": str(fit.init), "featurizer": read_meta(fit.out).get("featurizer"),
+                                "lr": fit.config.lr, "steps": result_i.steps, "steps_planned": result_i.planned_steps,
+                                "budget_met": result_i.budget_met, "train_seconds": round(result_i.seconds, 2)})
+            _update_meta(fit.out, {"style_code": code, "metrics": fit_metrics})
     style_report = _stage(progress, "style", 0.95, 1.0)
     style_report("style", 0.0)
-    anchor = None
-    if init is not None and (config.pose_anchor > 0 or config.weight_share < 1 or members > 1):
-        base, enrolled = load_checkpoint(init), load_checkpoint(out)
-        if members > 1:
-            average_weights(enrolled.model, [load_checkpoint(r.checkpoint_dir).model for r in runs[1:]])
-            for r in runs[1:]:
-                shutil.rmtree(r.checkpoint_dir, ignore_errors=True)
-        if config.weight_share < 1:
-            blend_weights(base.model, enrolled.model, config.weight_share)
-        if config.pose_anchor > 0:
-            anchor = pose_anchor(base, enrolled, subject_corpus, subject_id, rec.audio, config.pose_anchor)
-            enrolled.model.decomposition.decoder.set_offset(anchor)
-        write_model_state(out, enrolled.model)
-    code, metrics = _subject_style_and_metrics(out, subject_corpus, subject_id)
-    if config.weight_share < 1:
-        metrics["weight_share"] = config.weight_share
-    if members > 1:
-        metrics["soup"] = members
-    if anchor is not None:  # what enroll took back, per vertex (mm)
-        size = np.linalg.norm(anchor, axis=-1)
-        metrics["pose_anchor"] = {"share": config.pose_anchor, "mean_mm": round(float(size.mean()), 4),
-                                  "max_mm": round(float(size.max()), 4)}
-    metrics.update({k: v for k, v in result.metrics.items()})
+    result = _combined(runs)
+    code, metrics = done[0]
+    if len(done) > 1:
+        metrics["companion"] = done[1][1]
+    metrics.update(result.metrics)  # the first model's losses
     if not result.budget_met:
         log.warning("enrollment of %s got %d of %d planned fine-tuning steps (time cap %s s): the style is "
                     "less fitted than planned", subject_id, result.steps, result.planned_steps, config.max_seconds)
@@ -180,19 +175,87 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
                     "windows_per_second": round(result.windows_per_second, 2),
                     "subject_seconds": round(sum(c.seconds for c in clips), 2),
                     "enroll_seconds": round(time.perf_counter() - t0, 2)})
-    meta = json.loads((out / "meta.json").read_text())
-    meta.update({"style_code": code, "metrics": metrics})
+    extra_meta: dict = {"style_code": code, "metrics": metrics}
     closure = closure_shape(rec)
     if closure is not None:
-        meta["closure"] = closure.to_dict()
-    atomic_write_json(out / "meta.json", meta)
+        extra_meta["closure"] = closure.to_dict()
+    _update_meta(out, extra_meta)
     atomic_write_json(out / "style.json", style_document(code, out, subject_id))
     style_report("style", 1.0)
     return EnrollResult(checkpoint_dir=out, style_code=code, metrics=metrics, quality=dict(rec.quality))
 
 
+@dataclass(frozen=True)
+class _Fit:
+    """One fine-tune of an enrollment: its preset, the base it starts from, the folder it ends in and the
+    name of its soup members' scratch folders under the work folder."""
+
+    config: TrainConfig
+    init: Path | None
+    out: Path
+    scratch: str
+
+
+def _fine_tune(fit: _Fit, fits: int, corpora: list[Corpus], subject_corpus: Corpus, subject_id: str,
+               rec: Recording, work_dir: Path, progress: Progress, device: str,
+               threads: int | None) -> tuple[list[TrainResult], dict]:
+    """Train ``fit`` (its soup members: seeds ``seed + k``), keep their mean weights, blend towards the
+    base and take back the pose anchor, as the preset says; the time cap is shared by every fine-tune of
+    the enrollment (``fits`` of them). Returns the runs and the metrics of what was done after them."""
+    config, init = fit.config, fit.init
+    members = max(1, config.soup) if init is not None else 1
+    share = None if config.max_seconds is None else config.max_seconds / (members * fits)
+    runs = []
+    for k in range(members):  # member k: seed + k; member 0 is the checkpoint
+        member = replace(config, seed=config.seed + k, max_seconds=share)
+        runs.append(train(member, corpora, fit.out if k == 0 else work_dir / f"{fit.scratch}-{k}", init=init,
+                          subjects=[subject_id] if config.subject_only else None,
+                          progress=_stage(progress, "train", k / members, (k + 1) / members),
+                          device=device, identity=rec.identity, threads=threads,
+                          extra_meta={"subject": subject_id, "quality": rec.quality, "source": rec.source}))
+    metrics: dict = {}
+    if init is not None and (config.pose_anchor > 0 or config.weight_share < 1 or members > 1):
+        base, enrolled = load_checkpoint(init), load_checkpoint(fit.out)
+        if members > 1:
+            average_weights(enrolled.model, [load_checkpoint(r.checkpoint_dir).model for r in runs[1:]])
+            for r in runs[1:]:
+                shutil.rmtree(r.checkpoint_dir, ignore_errors=True)
+            metrics["soup"] = members
+        if config.weight_share < 1:
+            blend_weights(base.model, enrolled.model, config.weight_share)
+            metrics["weight_share"] = config.weight_share
+        if config.pose_anchor > 0:
+            anchor = pose_anchor(base, enrolled, subject_corpus, subject_id, rec.audio, config.pose_anchor)
+            enrolled.model.decomposition.decoder.set_offset(anchor)
+            size = np.linalg.norm(anchor, axis=-1)  # what enroll took back, per vertex (mm)
+            metrics["pose_anchor"] = {"share": config.pose_anchor, "mean_mm": round(float(size.mean()), 4),
+                                      "max_mm": round(float(size.max()), 4)}
+        write_model_state(fit.out, enrolled.model)
+    return runs, metrics
+
+
+def _update_meta(folder: Path, changes: dict) -> None:
+    meta = json.loads((folder / "meta.json").read_text())
+    meta.update(changes)
+    atomic_write_json(folder / "meta.json", meta)
+
+
+def default_companion_model() -> Path:
+    """The companion base: ``PSFA_COMPANION_MODEL_DIR`` when set, else psfa/assets/base_phonectc."""
+    configured = get_settings().companion_model_dir
+    return Path(configured) if configured else Path(__file__).resolve().parent / "assets" / "base_phonectc"
+
+
+def _companion_base(config, init: Path | None, topology: str) -> Path | None:
+    """The companion base a fine-tuning preset with ``companion_lr`` fine-tunes too (checked), else None."""
+    if init is None or config.companion_lr is None:
+        return None
+    return _base_for(replace(config, init="base"), default_companion_model(), topology)
+
+
 def _combined(runs: list[TrainResult]) -> TrainResult:
-    """One result for the fine-tunes of a soup: the first one's loss metrics, steps and time summed."""
+    """One result for several fine-tunes (a soup's members, the companion): the first one's loss metrics,
+    steps and time summed."""
     if len(runs) == 1:
         return runs[0]
     seconds = sum(r.seconds for r in runs)
@@ -303,17 +366,17 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
             recognise: bool = False):
     """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
 
-    Loads the checkpoint and calls :func:`animate_loaded`; a long-lived process (the worker) keeps the
-    loaded checkpoint and featurizer and calls :func:`animate_loaded` itself.
+    Loads the checkpoint (and its companion, when enrolled with one) and calls :func:`animate_loaded`; a
+    long-lived process (the worker) keeps the loaded models and featurizers and calls it itself.
     """
     ck = load_checkpoint(checkpoint_dir)
     return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
-                          precision, recognise)
+                          precision, recognise, companion=load_companion(checkpoint_dir))
 
 
 def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,
                    transcript: str | None = None, chunk: int | None = None, precision: str = "auto",
-                   recognise: bool = False, aligner=None):
+                   recognise: bool = False, aligner=None, companion: Companion | None = None):
     """:func:`animate` with a loaded checkpoint ``ck`` and its featurizer ``feat``.
 
     ``chunk`` (e.g. 20) decodes in causal chunks (streaming); the result equals the default.
@@ -323,15 +386,15 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
     no transcript, pocketsphinx recognises the words first (English; 0.2-0.4 s per second of speech on
     the 2-core box). The animation's ``info["closures"]`` says how many and where the words came from.
     ``aligner``: what aligns the transcript, as :func:`~psfa.audio.alignment.align_phones` (the default)
-    or an :class:`~psfa.audio.alignment.AlignerProcess`.
+    or an :class:`~psfa.audio.alignment.AlignerProcess`. ``companion``: the enrolled companion model
+    (:mod:`psfa.inference.companion`), run in a second thread beside ``ck``; the animation is the mean of
+    the two, closed on the /p b m/ after averaging, and ``info["models"]`` says how many animated it.
     """
     report = progress or (lambda stage, fraction: None)
     report("animate", 0.0)
     audio = np.asarray(audio, np.float32).reshape(-1)
     if audio.size < 16000 // 25:
         raise InputMediaError("the audio is shorter than one video frame (40 ms)", code="too-short")
-    windows, _ = audio_to_windows(audio, feat, transcript, width=ck.model.config.audio.window)
-    report("animate", 0.2)
     style = None
     if ck.model.decomposition.has_style:
         style = np.asarray(style_code, np.float32).reshape(-1)
@@ -339,9 +402,15 @@ def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress |
         if style.size != want:
             raise UserError(f"style code has {style.size} values; the checkpoint needs {want}",
                             code="style-mismatch")
-    disp = generate(ck.model, windows, style, feat.silence, chunk=chunk, precision=precision,
-                    progress=(lambda s, f: report("animate", 0.2 + 0.8 * f)) if chunk else None)
-    info = {}
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="psfa-companion") as pool:
+        second = pool.submit(companion_predict, companion, audio, transcript, chunk, precision) if companion else None
+        windows, _ = audio_to_windows(audio, feat, transcript, width=ck.model.config.audio.window)
+        report("animate", 0.2)
+        disp = generate(ck.model, windows, style, feat.silence, chunk=chunk, precision=precision,
+                        progress=(lambda s, f: report("animate", 0.2 + 0.7 * f)) if chunk else None)
+        if second is not None:
+            disp = average(disp, second.result())
+    info: dict = {"models": 2 if companion is not None else 1}
     words = "transcript" if transcript and transcript.strip() else None
     if words is None and recognise:
         transcript, words = transcribe(audio).text, "recognised"

@@ -64,6 +64,10 @@ class Settings(BaseSettings):
     animate_max_seconds: float = Field(default=600.0, gt=0)
     base_model_dir: Path | None = None
     """Checkpoint folder of the base model; default the one shipped inside the package."""
+    companion_model_dir: Path | None = None
+    """Checkpoint folder of the companion base that enroll fine-tunes beside the base model when the
+    preset asks for one (``fast``: :mod:`psfa.inference.companion`); default the one shipped inside the
+    package (psfa/assets/base_phonectc)."""
     aux_corpora: list[Path] = Field(default_factory=list)
     """Auxiliary corpora (folders) the enroll job replays beside the subject, instead of its small
     synthetic one (empty: the synthetic one). Real clips here scored worse than the synthetic replay
@@ -118,8 +122,10 @@ class Settings(BaseSettings):
     fast path) starts, so no request pays for loading them."""
     warm_styles: int = Field(default=4, ge=0)
     """How many current style versions (most recent first) are loaded at start."""
-    model_cache_size: int = Field(default=6, ge=1)
-    """Loaded checkpoints and featurizers kept per process (least recently used dropped)."""
+    model_cache_size: int = Field(default=12, ge=1)
+    """Loaded checkpoints and featurizers kept per process (least recently used dropped); a style
+    enrolled with a companion holds two checkpoints, so the default keeps the ``warm_styles`` (4) with
+    both bases' featurizers."""
     inference_threads: int = Field(default=1, ge=0)
     """torch threads of an animation's network (0: torch's default). One thread measured 6-8x faster
     than two on the busy 2-core project machine (oversubscribed cores) and about as fast when quiet."""

@@ -2,9 +2,11 @@
 
 :func:`warm_up` loads, into the process's bounded cache (:meth:`WorkerContext.cached_model`,
 ``PSFA_MODEL_CACHE_SIZE`` entries), the checkpoints of the ``PSFA_WARM_STYLES`` most recently made
-current style versions and their featurizers (the shipped base's ``logmel+speechemb``: its ONNX
-sessions and silence features) -- the base's featurizer even when no subject exists yet -- and runs one
-short animation through each model, so torch's kernels and buffers exist before a request comes.
+current style versions, with their companions (:mod:`psfa.inference.companion`), and their featurizers
+(the shipped base's ``logmel+speechemb``: its ONNX sessions and silence features; the companion base's
+``logmel+phonectc``: the phone recogniser) -- both bases' featurizers even when no subject exists yet --
+and runs one short animation through each style, so torch's kernels and buffers exist before a request
+comes.
 
 Celery pool processes start it in a thread after the fork (:func:`install`); the API process does the
 same for its fast path (service/fast_animate.py). A request that comes meanwhile waits for the warm-up
@@ -47,27 +49,28 @@ def current_styles(ctx: WorkerContext, limit: int) -> list[StyleVersion]:
 def warm_up(ctx: WorkerContext) -> dict[str, Any]:
     """Load the base featurizer and the current styles' models (see the module docstring); returns
     ``{"warm": True, "models": [...], "seconds": s}`` (``warm`` False with ``error`` when loading failed)."""
-    from psfa.audio.features import get_featurizer
-    from psfa.pipeline import animate_loaded, default_base_model
+    from psfa.inference.companion import COMPANION
+    from psfa.pipeline import animate_loaded, default_base_model, default_companion_model
     from psfa.training.checkpoint import read_meta
     from worker import inference as cached
 
     t0 = time.perf_counter()
     loaded: list[str] = []
     try:
-        base = default_base_model()
-        if (base / "meta.json").is_file():
-            name = read_meta(base).get("featurizer") or ""
+        for base in (default_base_model(), default_companion_model()):
+            name = read_meta(base).get("featurizer") or "" if (base / "meta.json").is_file() else ""
             if name:
-                ctx.cached_model(f"featurizer:{name}", lambda: get_featurizer(name))
+                cached.featurizer(ctx, name)
                 loaded.append(f"featurizer:{name}")
         audio = _prime_audio(ctx)
         for style in current_styles(ctx, ctx.settings.warm_styles):
-            ck = cached.load(ctx, ctx.checkpoint_dir(style.id, style.checkpoint_key))
-            feat = ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))  # noqa: B023 - called within this iteration
-            loaded.append(style.id)
+            folder = ctx.checkpoint_dir(style.id, style.checkpoint_key)
+            ck = cached.load(ctx, folder)
+            companion = cached.load_companion(ctx, folder)
+            loaded.append(style.id if companion is None else f"{style.id}+{COMPANION}")
             with cached.inference_threads(ctx):
-                anim = animate_loaded(audio, ck, feat, style.code, precision=ctx.settings.inference_precision)
+                anim = animate_loaded(audio, ck, cached.featurizer(ctx, ck.featurizer), style.code,
+                                      precision=ctx.settings.inference_precision, companion=companion)
             if not (_prime_dir(ctx) / "prime.npz").exists():  # the exporter's first write
                 anim.save_npz(_prime_dir(ctx) / "prime.npz")
     except Exception as e:  # a cold process still works; it loads on the first request

@@ -54,7 +54,7 @@ def _session():
     try:
         from hama.asr import ASRModel
     except ImportError as exc:
-        raise UserError("featurizer 'phonectc' needs the 'hama' package (pip install 'psfa[phonectc]')",
+        raise UserError("featurizer 'phonectc' needs the 'hama' package (a dependency of psfa: pip install hama==1.7.0)",
                         code="missing-dependency") from exc
     return ASRModel().session
 

@@ -4,8 +4,10 @@ For every base model given (today's shipped one and a candidate, say) and every 
 protocol (``psfa/bench/data/enroll_protocol.json``: same-session, cross-session, cross-take and
 non-English persons, none of them in a shipped corpus), this runs exactly what the service runs:
 ``psfa.pipeline.enroll`` with the ``fast`` preset on the training video (fine-tuning the base
-with the service's auxiliary corpora), then the validation clip's audio through the enrolled model in
-the person's own style, and scores it against the tracking of the validation clip:
+with the service's auxiliary corpora, and the companion base beside it when the preset says so), then
+the validation clip's audio through the enrolled model in the person's own style (the mean of the two
+models with a companion, as the service animates: :mod:`psfa.inference.companion`), and scores it
+against the tracking of the validation clip:
 
 - AVD-L / AVD-F and their ratio to a static neutral face (all-zero displacements);
 - inner-lip gap correlation (and the best within +-5 frames, for the clip's own audio/video offset),
@@ -47,6 +49,7 @@ from psfa.bench import plots
 from psfa.bench.real import Source, concat_recordings, load_source
 from psfa.errors import UserError
 from psfa.export.animation import Animation
+from psfa.inference.companion import companion_dir
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
 from psfa.pipeline import close_bilabials, closure_shape, default_base_model, enroll
@@ -180,10 +183,13 @@ def _predict(members: _Enrolled, audio: np.ndarray, frames: int) -> np.ndarray:
 
 #: the enroll job's metrics the protocol keeps per person
 _ENROLL_INFO = ("steps", "steps_planned", "train_seconds", "windows_per_second", "subject_seconds", "budget_met",
-                "av_offset", "pose_anchor", "weight_share", "soup")
+                "av_offset", "pose_anchor", "weight_share", "soup", "companion")
 
 
 def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: EnrollProtocolConfig):
+    """The person enrolled on ``base`` as the enroll job does (or the model of an earlier run with
+    ``reuse_enrolled``): ``[(checkpoint, style code), ...]`` -- the model, and its companion when the
+    preset fine-tuned one (:mod:`psfa.inference.companion`) -- and the enroll figures."""
     done = work / "model" / "style.json"
     if cfg.reuse_enrolled and done.is_file():  # rescoring: the enrolled model of an earlier run
         meta = json.loads((work / "model" / "meta.json").read_text())
@@ -194,14 +200,23 @@ def _enroll(person: ProtocolPerson, base: Path, work: Path, cache: Path, cfg: En
             shape = closure_shape(concat_recordings([load_source(s, cache) for s in person.train]))
             if shape is not None:
                 ck.meta["closure"] = shape.to_dict()
-        return ck, np.asarray(json.loads(done.read_text())["style_code"], np.float32), info
+        return _with_companion(ck, json.loads(done.read_text())["style_code"]), info
     rec = concat_recordings([load_source(s, cache) for s in person.train])
     t0 = time.perf_counter()
     res = enroll(rec, work, preset=cfg.preset, base_model=base, aux_corpora=tuple(get_settings().aux_corpora),
                  subject_id=person.subject_id, threads=cfg.threads, overrides=dict(cfg.overrides))
     info = {k: res.metrics.get(k) for k in _ENROLL_INFO}
     info["enroll_seconds"] = round(time.perf_counter() - t0, 1)
-    return load_checkpoint(res.checkpoint_dir), np.asarray(res.style_code, np.float32), info
+    return _with_companion(load_checkpoint(res.checkpoint_dir), res.style_code), info
+
+
+def _with_companion(ck, style) -> list[tuple[Any, np.ndarray]]:
+    models = [(ck, np.asarray(style, np.float32))]
+    folder = companion_dir(ck.path)
+    if folder is not None:
+        other = load_checkpoint(folder)
+        models.append((other, np.asarray(other.meta["style_code"], np.float32)))
+    return models
 
 
 def _score_all(members: _Enrolled, vals: list[_Validation], topology, noise: float | None, rng,
@@ -269,14 +284,16 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         for person in persons:
             report(f"{bname}: enroll {person.name}", step / max(total, 1))
             step += 1
-            ck, style, info = _enroll(person, base, Path(work_dir) / bname / person.subject_id, cache, cfg)
-            topology = topology or ck.topology
+            models, info = _enroll(person, base, Path(work_dir) / bname / person.subject_id, cache, cfg)
+            topology = topology or models[0][0].topology
             if person.subject_id not in vals:
                 vals[person.subject_id] = _validation(person, cache, topology, reference)
                 fits[person.subject_id] = _training_fit(person, cache, topology, reference)
-            if ck.featurizer not in feats:
-                feats[ck.featurizer] = get_featurizer(ck.featurizer)
-            enrolled[bname][person.subject_id] = ((_Member(ck, feats[ck.featurizer], style),), info)
+            for ck, _ in models:
+                if ck.featurizer not in feats:
+                    feats[ck.featurizer] = get_featurizer(ck.featurizer)
+            enrolled[bname][person.subject_id] = (tuple(_Member(ck, feats[ck.featurizer], style) for ck, style in models),
+                                                  info)
     for ename, members in cfg.ensembles:
         enrolled[ename] = {s: (sum((enrolled[m][s][0] for m in members), ()),
                                _ensemble_info([enrolled[m][s][1] for m in members], members))

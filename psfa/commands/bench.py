@@ -76,6 +76,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --enroll: the fine-tune's seed (batch order, dropout; default the preset's 0)")
     q.add_argument("--soup", type=int, default=None, metavar="N",
                    help="with --enroll: fine-tune N copies (seeds seed..seed+N-1) and keep their mean weights")
+    q.add_argument("--no-companion", action="store_true",
+                   help="with --enroll: fine-tune the base alone, without the companion base the fast preset "
+                        "fine-tunes beside it (psfa.inference.companion; the service's enrollments have one)")
     q.add_argument("--grad-clip", type=float, default=None, metavar="NORM",
                    help="with --enroll: clip the fine-tune's gradient norm to NORM (schedule study)")
     q.add_argument("--dropout", type=float, default=None, metavar="P",
@@ -285,7 +288,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
                                           ("weight_share", args.weight_share),
                                           ("anneal_to", args.anneal_to), ("dropout", args.dropout),
                                           ("augment", AugmentConfig() if args.augment else None))
-                      if v is not None)
+                      if v is not None) + ((("companion_lr", None),) if args.no_companion else ())
     if overrides:
         notes.append("enroll schedule override: " + ", ".join(f"{k}={v}" for k, v in overrides))
     res = run_enroll_protocol(bases, persons, args.work or _default_work("enroll"), out,

@@ -97,6 +97,11 @@ class TrainConfig:
     """Clip the global gradient norm to this before every step (None: no clipping; every step records
     the norm it measured, ``grad_norm_median`` / ``grad_norm_max`` in the metrics). A schedule-study knob
     (docs/benchmarks/quality-enroll-ensemble); ``fast`` does not clip."""
+    companion_lr: float | None = None
+    """Fine-tuning presets: also fine-tune the companion base (``PSFA_COMPANION_MODEL_DIR``, default
+    psfa/assets/base_phonectc) on the subject at this learning rate, with the rest of this preset, and
+    animate with the mean of the two models' displacements (:mod:`psfa.inference.companion`); None: one
+    model. The time cap ``max_seconds`` is shared by both fine-tunes."""
     corpus_repeats: tuple[int, ...] = ()
     """Windows of the i-th training corpus are visited this many times per epoch (default 1 each):
     fine-tuning puts the subject's corpus first and oversamples it; a base run oversamples real clips."""
@@ -208,10 +213,12 @@ def _presets() -> dict[str, TrainConfig]:
         # lip x25 and the closure term x5 won the enroll-job loss study (docs/benchmarks/quality-enroll-loss);
         # 100 steps scored as well as 300 on other sessions, at a third of the time (quality-enroll-steps);
         # half the fine-tune's mean-pose shift taken back: 0.879 -> 0.80 static ratio (quality-enroll-anchor);
-        # lr 8e-4, not 2e-4: 0.800 -> 0.763 static ratio, false closures 0.12 -> 0.09 (quality-enroll-lr)
+        # lr 8e-4, not 2e-4: 0.800 -> 0.763 static ratio, false closures 0.12 -> 0.09 (quality-enroll-lr);
+        # the phone-recogniser base fine-tuned beside it at 3e-4 and the two averaged: static ratio
+        # 0.741-0.756, gap correlation 0.64-0.66, closure recall 0.81-0.86 (quality-enroll-ensemble)
         "fast": TrainConfig(name="fast", model=_base_model(), init="base", epochs=1000, lr=8e-4, decay_after=1000,
                             batch_pairs=8, max_steps=100, max_seconds=900.0, corpus_repeats=(3,),
-                            motion=ENROLL_MOTION, pose_anchor=0.5),
+                            motion=ENROLL_MOTION, pose_anchor=0.5, companion_lr=3e-4),
         "tiny": TrainConfig(name="tiny", model=_tiny_model(), epochs=1, lr=1e-3, batch_pairs=2, max_steps=6,
                             pca_frames=2000, replay_aux=False),
     }

@@ -10,8 +10,10 @@ Protocol (see docs/benchmarks/streaming.md for the numbers):
    neutral mesh in the answer) and ``"output": "vertices" | "arkit"`` (per frame, the vertex
    displacements, or the 52 ARKit blendshape weights solved on the style's identity mesh).
 3. The server answers ``{"type": "start", "session_id", "fps": 25, "num_vertices", "dtype", "output",
-   "header_bytes", "lookahead_ms", "max_buffered_s", ...}`` (with ``"names"``, the 52 ARKit names in
-   the order of the weights, for an ARKit stream).
+   "header_bytes", "lookahead_ms", "max_buffered_s", "models", "style_models", ...}`` (with ``"names"``,
+   the 52 ARKit names in the order of the weights, for an ARKit stream). ``models`` is 1: a style enrolled
+   with a companion model (``style_models`` 2, :mod:`psfa.inference.companion`) streams its first model
+   alone, as the companion's phone recogniser cannot run on audio as it arrives; a job animates with both.
 4. Send audio as binary messages of PCM16 little-endian mono 16 kHz, of any size. The server sends one
    binary message per frame as soon as the audio for it arrived (:mod:`psfa.streaming.frames`).
    Audio more than ``max_buffered_s`` ahead of the frames is refused (``stream-overflow``): pace by
@@ -233,7 +235,8 @@ def _start_message(sid: str, style, loaded, session, dtype: str, cfg, mesh: bool
     out = {"type": "start", "session_id": sid, "style_version_id": style.id, "subject_id": style.subject_id,
            "fps": 25.0, "sample_rate": 16000, "num_vertices": int(ck.model.num_vertices), "dtype": dtype,
            "output": output, "header_bytes": HEADER_BYTES, "lookahead_ms": lookahead_ms(ck.featurizer, ck.model.config.audio.window),
-           "max_buffered_s": cfg.max_buffered_s, "topology": ck.topology.name}
+           "max_buffered_s": cfg.max_buffered_s, "topology": ck.topology.name,
+           "models": 1, "style_models": loaded.style_models}
     if output == "arkit":
         from psfa.export.arkit import ARKIT_NAMES
 

@@ -27,6 +27,9 @@ class Loaded:
     featurizer: Any
     parts: list
     style: np.ndarray | None
+    style_models: int = 1
+    """Models the style version animates with in a job: 2 with a companion (:mod:`psfa.inference.companion`),
+    whose phone recogniser cannot stream, so a stream runs the first model alone."""
 
 
 class StreamEngine:
@@ -60,7 +63,10 @@ class StreamEngine:
         from worker import inference as cached
 
         self.ctx.warm.wait()  # a warm-up in progress loads these models
-        ck = cached.load(self.ctx, self.ctx.checkpoint_dir(style_version.id, style_version.checkpoint_key))
+        from psfa.inference.companion import companion_dir
+
+        folder = self.ctx.checkpoint_dir(style_version.id, style_version.checkpoint_key)
+        ck = cached.load(self.ctx, folder)
         feat = self.ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
         parts = self.ctx.cached_model(f"stream-parts:{ck.featurizer}", lambda: stream_parts(ck.featurizer))
         style = None
@@ -70,7 +76,7 @@ class StreamEngine:
             if style.size != want:
                 raise UserError(f"style code has {style.size} values; the checkpoint needs {want}",
                                 code="style-mismatch")
-        return Loaded(ck, feat, parts, style)
+        return Loaded(ck, feat, parts, style, 1 if companion_dir(folder) is None else 2)
 
     def arkit_solver(self, style_version, loaded: Loaded):
         """The ARKit solver of a style version's identity mesh, built once per process (blocking: call

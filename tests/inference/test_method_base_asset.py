@@ -30,9 +30,11 @@ def test_the_phoneme_recogniser_base_is_a_shippable_base_network():
     features), trained on shippable data only, with a card naming the recogniser, and it animates."""
     from dataclasses import replace
 
-    from psfa.pipeline import animate
+    from psfa.pipeline import animate, default_companion_model
 
-    path = default_base_model().parent / "base_phonectc"
+    path = default_companion_model()
+    assert path == default_base_model().parent / "base_phonectc"
+    assert get_preset("fast").companion_lr == 3e-4  # the service's enrollments fine-tune it too
     assert sum(f.stat().st_size for f in path.iterdir()) < 5_000_000
     ck = load_checkpoint(path)
     base = get_preset("base").model

@@ -1,0 +1,86 @@
+"""The companion model: a second enrolled model of the subject whose displacements are averaged with
+the first's.
+
+Enroll (:func:`psfa.pipeline.enroll`) fine-tunes two bases on the subject when the preset asks for it
+(``TrainConfig.companion_lr``): the shipped base (``logmel+speechemb``, psfa/assets/base) into the
+checkpoint folder and the companion base (``logmel+phonectc``, psfa/assets/base_phonectc) into the
+folder's ``companion/`` subfolder, each with its own pose anchor and its own style code (kept as
+``style_code`` in the companion's meta.json). The first opens too little on some syllables, the second
+too far on some wrong ones; the mean of the two scored better than either on every seed pairing
+measured on other sessions of the protocol persons (docs/benchmarks/quality-enroll-ensemble: static
+ratio 0.741-0.756 against 0.764, lip-gap correlation 0.64-0.66 against 0.56, closure recall 0.81-0.86
+against 0.69).
+
+The first model stays *the* checkpoint: the style version's code, identity, closure shape and topology
+are its; the companion only adds its prediction (:func:`predict`), and streaming, which cannot run the
+phone recogniser in chunks, uses the first model alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from psfa.inference.generate import audio_to_windows, generate
+
+#: the companion's folder inside an enrolled checkpoint folder
+COMPANION = "companion"
+
+
+@dataclass(frozen=True)
+class Companion:
+    """A loaded companion: its checkpoint, its featurizer and the subject's style code in it
+    (``(style_dim,)``, None for a model without style)."""
+
+    ck: Any
+    feat: Any
+    style: np.ndarray | None
+
+
+def companion_dir(checkpoint_dir: Path | str) -> Path | None:
+    """The companion folder of an enrolled checkpoint, None when it was enrolled without one."""
+    folder = Path(checkpoint_dir) / COMPANION
+    return folder if (folder / "meta.json").is_file() else None
+
+
+def companion_of(ck, feat) -> Companion:
+    """A loaded companion checkpoint ``ck`` with its featurizer ``feat`` and the style code enroll kept."""
+    style = None
+    if ck.model.decomposition.has_style:
+        style = np.asarray(ck.meta.get("style_code", []), np.float32).reshape(-1)
+        if style.size != ck.model.config.decomposition.style_dim:
+            from psfa.training.checkpoint import CheckpointError
+
+            raise CheckpointError(f"companion {ck.path} keeps {style.size} style values; its network needs "
+                                  f"{ck.model.config.decomposition.style_dim}")
+    return Companion(ck, feat, style)
+
+
+def load_companion(checkpoint_dir: Path | str) -> Companion | None:
+    """The companion of an enrolled checkpoint folder, loaded (None without one)."""
+    from psfa.audio.features import get_featurizer
+    from psfa.training.checkpoint import load_checkpoint
+
+    folder = companion_dir(checkpoint_dir)
+    if folder is None:
+        return None
+    ck = load_checkpoint(folder)
+    return companion_of(ck, get_featurizer(ck.featurizer))
+
+
+def predict(companion: Companion, audio: np.ndarray, transcript: str | None = None, chunk: int | None = None,
+            precision: str = "auto") -> np.ndarray:
+    """The companion's displacements ``(T, N, 3)`` for speech ``(S,)`` 16 kHz."""
+    windows, _ = audio_to_windows(audio, companion.feat, transcript, width=companion.ck.model.config.audio.window)
+    return generate(companion.ck.model, windows, companion.style, companion.feat.silence, chunk=chunk,
+                    precision=precision)
+
+
+def average(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """The mean of two predictions ``(T, N, 3)``; when their featurizers framed the audio one frame
+    apart, the shorter length."""
+    frames = min(len(first), len(second))
+    return (0.5 * (first[:frames] + second[:frames])).astype(np.float32)

@@ -1,0 +1,120 @@
+"""Enroll with a companion model (:mod:`psfa.inference.companion`): two fine-tunes of the subject, one
+animation that is the mean of their displacements, closed on /p b m/ after averaging; the worker's cached
+path animates the same."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from psfa.errors import UserError
+
+
+@pytest.fixture(scope="module")
+def recording():
+    from psfa.bench.method import synthetic_recording
+
+    rec, _ = synthetic_recording(8.0, seed=3)
+    return rec
+
+
+@pytest.fixture(scope="module")
+def bases(recording, tmp_path_factory):
+    """Two tiny bases trained with different seeds: the base and the companion base."""
+    from psfa.pipeline import enroll
+
+    root = tmp_path_factory.mktemp("bases")
+    return tuple(enroll(recording, root / f"seed{s}", preset="tiny", threads=1, overrides={"seed": s}).checkpoint_dir
+                 for s in (0, 1))
+
+
+@pytest.fixture(scope="module")
+def enrolled(recording, bases, tmp_path_factory):
+    from psfa.pipeline import enroll
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PSFA_COMPANION_MODEL_DIR", str(bases[1]))
+        return enroll(recording, tmp_path_factory.mktemp("work"), preset="tiny", base_model=bases[0], threads=1,
+                      correct_av_offset=False,
+                      overrides={"init": "base", "companion_lr": 1e-3, "max_steps": 4, "pose_anchor": 0.5})
+
+
+def test_enroll_fine_tunes_the_companion_base_too_and_records_both_budgets(enrolled, bases):
+    from psfa.inference.companion import companion_dir
+    from psfa.training.checkpoint import read_meta
+
+    folder = companion_dir(enrolled.checkpoint_dir)
+    assert folder == enrolled.checkpoint_dir / "companion"
+    comp = enrolled.metrics["companion"]
+    assert (comp["base"], comp["lr"], comp["steps"], comp["steps_planned"], comp["budget_met"]) == (
+        str(bases[1]), 1e-3, 4, 4, True)
+    assert comp["pose_anchor"]["share"] == 0.5 and comp["avd_l_mm_train_clips"] > 0
+    # the style version's figures count both fine-tunes
+    assert (enrolled.metrics["steps"], enrolled.metrics["steps_planned"], enrolled.metrics["budget_met"]) == (8, 8, True)
+    meta = read_meta(folder)
+    assert len(meta["style_code"]) == 8 and meta["subject"] == "subject"
+    assert meta["style_code"] != enrolled.style_code  # its own code, from its own style encoder
+
+
+def test_animation_is_the_mean_of_the_two_models(enrolled, recording):
+    from psfa.audio.features import get_featurizer
+    from psfa.inference.companion import load_companion, predict
+    from psfa.pipeline import animate, animate_loaded
+    from psfa.training.checkpoint import load_checkpoint
+
+    audio = recording.audio[: 16000 * 3]
+    anim = animate(audio, enrolled.checkpoint_dir, enrolled.style_code)
+    assert anim.info["models"] == 2 and anim.displacements.shape == (75, 468, 3)
+    ck = load_checkpoint(enrolled.checkpoint_dir)
+    first = animate_loaded(audio, ck, get_featurizer(ck.featurizer), enrolled.style_code)
+    assert first.info["models"] == 1
+    second = predict(load_companion(enrolled.checkpoint_dir), audio)
+    assert np.abs(first.displacements - second).mean() > 1e-3  # two different models
+    np.testing.assert_allclose(anim.displacements, 0.5 * (first.displacements + second), atol=1e-5)
+    streamed = animate(audio, enrolled.checkpoint_dir, enrolled.style_code, chunk=20)
+    np.testing.assert_allclose(streamed.displacements, anim.displacements, atol=1e-5)
+
+
+def test_closures_apply_to_the_mean(enrolled):
+    """With a transcript, the averaged animation is closed on the aligned /p b m/ (the first model's
+    closure shape), not each model before averaging."""
+    from psfa.pipeline import animate, close_bilabials
+    from psfa.training.checkpoint import load_checkpoint
+    from worker.tts import synthesize
+
+    text = "Bob bought a map of the big promenade."
+    audio = synthesize(text)
+    plain = animate(audio, enrolled.checkpoint_dir, enrolled.style_code)
+    closed = animate(audio, enrolled.checkpoint_dir, enrolled.style_code, transcript=text)
+    expected, summary = close_bilabials(plain.displacements, audio, text, load_checkpoint(enrolled.checkpoint_dir))
+    assert summary["segments"] > 0 and closed.info["closures"]["segments"] == summary["segments"]
+    np.testing.assert_allclose(closed.displacements, expected, atol=1e-5)
+
+
+def test_worker_cache_animates_as_the_pipeline(enrolled, recording, tmp_path):
+    from psfa.pipeline import animate
+    from psfa.settings import Settings
+    from service.registry.db import Registry
+    from service.storage.local import LocalStorage
+    from worker import inference as cached
+    from worker.context import WorkerContext
+
+    settings = Settings(data_dir=tmp_path)
+    ctx = WorkerContext(settings, Registry(settings.resolved_database_url), LocalStorage(tmp_path / "artifacts"))
+    audio = recording.audio[: 16000 * 2]
+    got = cached.animate(ctx, audio, enrolled.checkpoint_dir, enrolled.style_code)
+    want = animate(audio, enrolled.checkpoint_dir, enrolled.style_code)
+    assert got.info["models"] == 2
+    np.testing.assert_allclose(got.displacements, want.displacements, atol=1e-5)
+    assert {k for k in ctx.models if not k.startswith("featurizer:")} == {
+        str(enrolled.checkpoint_dir.resolve()), str((enrolled.checkpoint_dir / "companion").resolve())}
+
+
+def test_a_missing_companion_base_is_a_clear_error(recording, bases, tmp_path, monkeypatch):
+    from psfa.pipeline import enroll
+
+    monkeypatch.setenv("PSFA_COMPANION_MODEL_DIR", str(tmp_path / "nowhere"))
+    with pytest.raises(UserError, match="nowhere") as err:
+        enroll(recording, tmp_path / "work", preset="tiny", base_model=bases[0], threads=1, correct_av_offset=False,
+               overrides={"init": "base", "companion_lr": 1e-3, "max_steps": 2})
+    assert err.value.code == "no-base-model"
