@@ -4,6 +4,7 @@ idempotency and tenant rules; everything else, and anything under load, goes to 
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -30,6 +31,27 @@ def _base_subject(api, tenant: str = "ten_a") -> str:
         s.add(StyleVersion(id=f"sty_fast_{tenant}", tenant_id=tenant, subject_id=f"sub_fast_{tenant}", version=1,
                            code=[0.0] * dim, checkpoint_key="styles/base"))
     return f"sub_fast_{tenant}"
+
+
+def _pair_subject(api, tenant: str = "ten_a") -> tuple[str, Path, list[float]]:
+    """A ready subject whose style version is a pair: the shipped base with the companion base in its
+    ``companion/`` folder (an enrollment's layout, psfa.inference.companion), each with a style of its
+    own base; returns the subject, the local checkpoint folder and the style code."""
+    dest = api.settings.data_dir / "artifacts" / "styles" / "pair"
+    if not dest.exists():
+        shutil.copytree(BASE_MODEL, dest)
+        shutil.copytree(BASE_MODEL.parent / "base_phonectc", dest / "companion")
+        meta = json.loads((dest / "companion" / "meta.json").read_text())
+        meta["style_code"] = next(iter(meta["styles"].values()))
+        (dest / "companion" / "meta.json").write_text(json.dumps(meta))
+    code = next(iter(json.loads((BASE_MODEL / "meta.json").read_text())["styles"].values()))
+    with api.app.state.registry.session() as s:
+        s.add(Subject(id=f"sub_pair_{tenant}", tenant_id=tenant, name="pair", status="ready",
+                      current_style_version_id=f"sty_pair_{tenant}"))
+        s.flush()
+        s.add(StyleVersion(id=f"sty_pair_{tenant}", tenant_id=tenant, subject_id=f"sub_pair_{tenant}", version=1,
+                           code=code, checkpoint_key="styles/pair"))
+    return f"sub_pair_{tenant}", dest, code
 
 
 @pytest.fixture()
@@ -90,6 +112,34 @@ def test_a_short_animation_runs_in_the_api_with_the_same_record(warm_api, media,
     assert r.status_code in (200, 202)
     api.app.state.fast_animate.stop()  # waits for it
     assert api.client.get(f"/v1/jobs/{r.json()['id']}", headers=api.h()).json()["status"] == "succeeded"
+
+
+def test_a_style_with_a_companion_animates_with_the_mean_of_both_models(api, media, published) -> None:
+    """The worker's code (here on the fast path) warms both models of a paired style and returns the
+    mean of their displacements, as ``psfa.pipeline.animate`` computes it."""
+    import numpy as np
+
+    from psfa.audio.decode import load_audio
+    from psfa.pipeline import animate
+
+    sub, folder, code = _pair_subject(api)
+    fast: FastAnimator = api.app.state.fast_animate
+    fast.start()
+    try:
+        fast.ctx.warm.wait(300)
+        info = fast.ctx.warm.info
+        assert info["warm"] and "sty_pair_ten_a+companion" in info["models"], info
+        assert "featurizer:logmel+phonectc" in info["models"]
+        r = _post(api, sub, media["wav"], **{"Prefer": "wait=60"})
+        assert r.status_code == 200, r.text
+        job = r.json()
+        assert job["status"] == "succeeded" and job["output"]["models"] == 2 and not published
+        npz = api.client.get(job["urls"]["artifacts"]["npz"], headers=api.h())
+        got = np.load(io.BytesIO(npz.content))["displacements"]
+    finally:
+        fast.stop()
+    want = animate(load_audio(media["wav"]), folder, code).displacements
+    np.testing.assert_allclose(got, want, atol=1e-4)
 
 
 def test_other_jobs_and_busy_slots_go_to_the_queue(warm_api, media, published) -> None:

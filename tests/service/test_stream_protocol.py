@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 from starlette.websockets import WebSocketDisconnect
-from test_api_fast_path import _base_subject
+from test_api_fast_path import _base_subject, _pair_subject
 
 from psfa.streaming.frames import HEADER_BYTES, decode_frame, encode_frame
 from service.registry.models import Subject
@@ -161,6 +161,27 @@ def test_the_start_message_can_carry_the_mesh(api, sub) -> None:
         assert len(hello["mesh"]["vertices"]) == 468 * 3 and len(hello["mesh"]["triangles"]) % 3 == 0
     finally:
         ws.__exit__(None, None, None)
+
+
+def test_a_style_with_a_companion_streams_its_first_model_and_says_so(api, sub) -> None:
+    """The companion's phone recogniser cannot stream: the stream of a paired style runs the first model
+    (the start message says ``models`` 1 of ``style_models`` 2) and sends its frames."""
+    pair, _, _ = _pair_subject(api)
+    for subject, models in ((sub, 1), (pair, 2)):
+        ws, conn, hello = _open(api, subject)
+        try:
+            assert (hello["models"], hello["style_models"]) == (1, models), hello
+            conn.send_bytes(_pcm16(0.1 * np.sin(np.arange(16000) / 8.0)))
+            conn.send_text(json.dumps({"type": "end"}))
+            frames = 0
+            while True:
+                msg = conn.receive()
+                if msg.get("bytes") is None:
+                    assert json.loads(msg["text"])["summary"]["frames"] == frames == 25
+                    break
+                frames += 1
+        finally:
+            ws.__exit__(None, None, None)
 
 
 def stream_audio(conn, hello: dict, audio: np.ndarray, sizes, ahead_s: float = 0.9) -> tuple[np.ndarray, dict]:
