@@ -28,7 +28,7 @@ from psfa.errors import InputMediaError, UserError
 from psfa.export.animation import Animation
 from psfa.files import atomic_write_json
 from psfa.inference.closures import ClosureShape, apply_closures, self_shape
-from psfa.inference.companion import COMPANION, Companion, average, load_companion
+from psfa.inference.companion import COMPANION, Companion, average, for_style, load_companion
 from psfa.inference.companion import predict as companion_predict
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
@@ -367,11 +367,13 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
     """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
 
     Loads the checkpoint (and its companion, when enrolled with one) and calls :func:`animate_loaded`; a
-    long-lived process (the worker) keeps the loaded models and featurizers and calls it itself.
+    long-lived process (the worker) keeps the loaded models and featurizers and calls it itself. The
+    companion knows the enrolled subject's style only, so another ``style_code`` (a mix, another
+    subject's code) animates with the first model alone (``info["models"]`` 1).
     """
     ck = load_checkpoint(checkpoint_dir)
     return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
-                          precision, recognise, companion=load_companion(checkpoint_dir))
+                          precision, recognise, companion=for_style(load_companion(checkpoint_dir), ck, style_code))
 
 
 def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,

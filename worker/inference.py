@@ -42,6 +42,7 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
             transcript: str | None = None, recognise: bool = False):
     """Speech ``(S,)`` 16 kHz -> Animation at 25 fps (as ``pipeline.animate``, with cached models; with a
     ``transcript``, closed lips on its /p b m/)."""
+    from psfa.inference.companion import for_style
     from psfa.pipeline import animate_loaded
 
     ctx.warm.wait()  # a warm-up in progress loads these models: wait for it rather than load them twice
@@ -49,7 +50,7 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
     with inference_threads(ctx):
         return animate_loaded(audio, ck, featurizer(ctx, ck.featurizer), style_code, progress, transcript=transcript,
                               precision=ctx.settings.inference_precision, recognise=recognise, aligner=ctx.aligner,
-                              companion=load_companion(ctx, checkpoint_dir))
+                              companion=for_style(load_companion(ctx, checkpoint_dir), ck, style_code))
 
 
 def inference_threads(ctx: WorkerContext):

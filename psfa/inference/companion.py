@@ -18,6 +18,7 @@ phone recogniser in chunks, uses the first model alone.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from psfa.inference.generate import audio_to_windows, generate
+
+log = logging.getLogger(__name__)
 
 #: the companion's folder inside an enrolled checkpoint folder
 COMPANION = "companion"
@@ -69,6 +72,20 @@ def load_companion(checkpoint_dir: Path | str) -> Companion | None:
         return None
     ck = load_checkpoint(folder)
     return companion_of(ck, get_featurizer(ck.featurizer))
+
+
+def for_style(companion: Companion | None, ck, style_code) -> Companion | None:
+    """``companion`` when ``style_code`` is the enrolled subject's own (the first model's ``style_code`` in
+    ``ck.meta``), else None: the companion knows that subject's style only, so a mix or another
+    subject's code animates with the first model alone."""
+    if companion is None:
+        return None
+    own = np.asarray(ck.meta.get("style_code", []), np.float32)
+    code = np.asarray(style_code, np.float32).reshape(-1)
+    if own.shape == code.shape and np.allclose(own, code, atol=1e-6):
+        return companion
+    log.info("the style is not the enrolled subject's own: animating with the first model alone")
+    return None
 
 
 def predict(companion: Companion, audio: np.ndarray, transcript: str | None = None, chunk: int | None = None,

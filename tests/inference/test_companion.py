@@ -73,6 +73,12 @@ def test_animation_is_the_mean_of_the_two_models(enrolled, recording):
     np.testing.assert_allclose(anim.displacements, 0.5 * (first.displacements + second), atol=1e-5)
     streamed = animate(audio, enrolled.checkpoint_dir, enrolled.style_code, chunk=20)
     np.testing.assert_allclose(streamed.displacements, anim.displacements, atol=1e-5)
+    # another style (a mix, another subject's): the companion knows only its subject's, so the first model
+    other = list(np.asarray(enrolled.style_code) * 0.5)
+    mixed = animate(audio, enrolled.checkpoint_dir, other)
+    assert mixed.info["models"] == 1
+    np.testing.assert_allclose(mixed.displacements, animate_loaded(audio, ck, get_featurizer(ck.featurizer),
+                                                                   other).displacements, atol=1e-6)
 
 
 def test_closures_apply_to_the_mean(enrolled):

@@ -41,10 +41,11 @@ def _pair_subject(api, tenant: str = "ten_a") -> tuple[str, Path, list[float]]:
     if not dest.exists():
         shutil.copytree(BASE_MODEL, dest)
         shutil.copytree(BASE_MODEL.parent / "base_phonectc", dest / "companion")
-        meta = json.loads((dest / "companion" / "meta.json").read_text())
-        meta["style_code"] = next(iter(meta["styles"].values()))
-        (dest / "companion" / "meta.json").write_text(json.dumps(meta))
-    code = next(iter(json.loads((BASE_MODEL / "meta.json").read_text())["styles"].values()))
+        for folder in (dest, dest / "companion"):  # what enroll keeps: the subject's code in each model
+            meta = json.loads((folder / "meta.json").read_text())
+            meta["style_code"] = next(iter(meta["styles"].values()))
+            (folder / "meta.json").write_text(json.dumps(meta))
+    code = json.loads((dest / "meta.json").read_text())["style_code"]
     with api.app.state.registry.session() as s:
         s.add(Subject(id=f"sub_pair_{tenant}", tenant_id=tenant, name="pair", status="ready",
                       current_style_version_id=f"sty_pair_{tenant}"))
