@@ -28,7 +28,7 @@ from psfa.errors import InputMediaError, UserError
 from psfa.export.animation import Animation
 from psfa.files import atomic_write_json
 from psfa.inference.closures import ClosureShape, apply_closures, self_shape
-from psfa.inference.companion import COMPANION, Companion, average, for_style, load_companion
+from psfa.inference.companion import COMPANION, Companion, average, companion_dir, companion_of, for_style
 from psfa.inference.companion import predict as companion_predict
 from psfa.inference.generate import audio_to_windows, generate
 from psfa.inference.offset import correct_offset
@@ -359,6 +359,15 @@ def _subject_style_and_metrics(checkpoint: Path, corpus: Corpus, subject: str) -
         errs_f.append(d[:, face].mean())
     return code.astype(float).round(6).tolist(), {"avd_l_mm_train_clips": float(np.mean(errs_l)),
                                                     "avd_f_mm_train_clips": float(np.mean(errs_f))}
+
+
+def load_companion(checkpoint_dir: Path | str) -> Companion | None:
+    """The companion of an enrolled checkpoint folder, loaded (None without one)."""
+    folder = companion_dir(checkpoint_dir)
+    if folder is None:
+        return None
+    ck = load_checkpoint(folder)
+    return companion_of(ck, get_featurizer(ck.featurizer))
 
 
 def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress: Progress | None = None,

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from psfa.errors import UserError
 from psfa.inference.generate import audio_to_windows, generate
 
 log = logging.getLogger(__name__)
@@ -55,23 +56,9 @@ def companion_of(ck, feat) -> Companion:
     if ck.model.decomposition.has_style:
         style = np.asarray(ck.meta.get("style_code", []), np.float32).reshape(-1)
         if style.size != ck.model.config.decomposition.style_dim:
-            from psfa.training.checkpoint import CheckpointError
-
-            raise CheckpointError(f"companion {ck.path} keeps {style.size} style values; its network needs "
-                                  f"{ck.model.config.decomposition.style_dim}")
+            raise UserError(f"companion {ck.path} keeps {style.size} style values; its network needs "
+                            f"{ck.model.config.decomposition.style_dim}", code="invalid-checkpoint")
     return Companion(ck, feat, style)
-
-
-def load_companion(checkpoint_dir: Path | str) -> Companion | None:
-    """The companion of an enrolled checkpoint folder, loaded (None without one)."""
-    from psfa.audio.features import get_featurizer
-    from psfa.training.checkpoint import load_checkpoint
-
-    folder = companion_dir(checkpoint_dir)
-    if folder is None:
-        return None
-    ck = load_checkpoint(folder)
-    return companion_of(ck, get_featurizer(ck.featurizer))
 
 
 def for_style(companion: Companion | None, ck, style_code) -> Companion | None:

@@ -72,7 +72,7 @@ def test_phonectc_is_level_independent_and_refuses_an_impossible_chunk(speech):
         PhoneCtc(chunk_s=29.0, context_s=1.0)
 
 
-def test_without_the_extra_the_error_says_what_to_install(monkeypatch):
+def test_without_the_wheel_the_error_says_what_to_install(monkeypatch):
     from psfa.audio import phone_ctc
     from psfa.errors import UserError
 
@@ -80,7 +80,7 @@ def test_without_the_extra_the_error_says_what_to_install(monkeypatch):
     for name in ("hama", "hama.asr"):  # as if the wheel were not installed
         monkeypatch.setitem(__import__("sys").modules, name, None)
     try:
-        with pytest.raises(UserError, match=r"psfa\[phonectc\]") as err:
+        with pytest.raises(UserError, match=r"pip install hama==1\.7\.0") as err:
             get_featurizer("phonectc")
         assert err.value.code == "missing-dependency"
     finally:

@@ -58,8 +58,8 @@ def test_enroll_fine_tunes_the_companion_base_too_and_records_both_budgets(enrol
 
 def test_animation_is_the_mean_of_the_two_models(enrolled, recording):
     from psfa.audio.features import get_featurizer
-    from psfa.inference.companion import load_companion, predict
-    from psfa.pipeline import animate, animate_loaded
+    from psfa.inference.companion import predict
+    from psfa.pipeline import animate, animate_loaded, load_companion
     from psfa.training.checkpoint import load_checkpoint
 
     audio = recording.audio[: 16000 * 3]

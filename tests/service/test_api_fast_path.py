@@ -209,7 +209,8 @@ def test_warm_up_without_styles_or_disabled(api) -> None:
     ctx.warm.wait()  # nothing started: returns at once
     ctx = WorkerContext(api.settings, api.app.state.registry, api.app.state.storage)
     info = warm.warm_up(ctx)
-    assert info["warm"] and info["models"] == ["featurizer:logmel+speechemb"]
+    # both bases' featurizers: the first request after an enrollment needs the companion's too
+    assert info["warm"] and info["models"] == ["featurizer:logmel+speechemb", "featurizer:logmel+phonectc"]
 
 
 def test_job_logs_of_a_fast_job_are_those_of_a_worker_job(warm_api, media, published) -> None:
