@@ -154,7 +154,7 @@ def enroll(video_or_recording, work_dir: Path | str, preset: str = "fast", trans
         done.append((code, fit_metrics))
         if i > 0:  # the companion keeps its own style code beside its weights (psfa.inference.companion)
             result_i = _combined(fit_runs)
-            fit_metrics.update({"base": str(fit.init), "featurizer": read_meta(fit.out).get("featurizer"),
+            fit_metrics.update({"base": fit.init.name if fit.init else None, "featurizer": read_meta(fit.out).get("featurizer"),
                                 "lr": fit.config.lr, "steps": result_i.steps, "steps_planned": result_i.planned_steps,
                                 "budget_met": result_i.budget_met, "train_seconds": round(result_i.seconds, 2)})
             _update_meta(fit.out, {"style_code": code, "metrics": fit_metrics})

@@ -232,7 +232,7 @@ _CURRENT_REPORTS = ("quality-enroll-anchor-share", "quality-enroll-audio-window"
                     "quality-enroll-flite", "quality-enroll-flite-2", "quality-enroll-lr", "quality-enroll-replay",
                     "quality-enroll-weight-share", "quality-enroll-fit", "quality-enroll-fit/length",
                     "quality-enroll-layer", "quality-enroll-cmn", "quality-enroll-phonectc",
-                    "quality-enroll-ensemble")
+                    "quality-enroll-ensemble", "quality-enroll-service")
 
 
 @pytest.mark.parametrize("folder", _CURRENT_REPORTS)

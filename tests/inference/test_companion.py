@@ -47,7 +47,7 @@ def test_enroll_fine_tunes_the_companion_base_too_and_records_both_budgets(enrol
     assert folder == enrolled.checkpoint_dir / "companion"
     comp = enrolled.metrics["companion"]
     assert (comp["base"], comp["lr"], comp["steps"], comp["steps_planned"], comp["budget_met"]) == (
-        str(bases[1]), 1e-3, 4, 4, True)
+        bases[1].name, 1e-3, 4, 4, True)
     assert comp["pose_anchor"]["share"] == 0.5 and comp["avd_l_mm_train_clips"] > 0
     # the style version's figures count both fine-tunes
     assert (enrolled.metrics["steps"], enrolled.metrics["steps_planned"], enrolled.metrics["budget_met"]) == (8, 8, True)
