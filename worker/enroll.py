@@ -64,6 +64,10 @@ def run_enroll(run: JobRun) -> None:
         ctx.storage.put_dir(ck_key, result.checkpoint_dir)
         version = _register(ctx, job, sv_id, ck_key, result)
         run.log(f"registered style version {version} ({sv_id}), code of {len(result.style_code)} values")
+        companion = result.metrics.get("companion")
+        if companion:  # psfa.inference.companion
+            run.log(f"two models: the base and the companion base ({companion.get('featurizer')}, "
+                    f"{companion.get('steps')} of the steps); animations average them, streams use the first")
     preview_id, preview_error = None, None
     with run.stage("preview", *PREVIEW):
         try:
