@@ -58,16 +58,14 @@ class StreamEngine:
     def load(self, style_version) -> Loaded:
         """The checkpoint, featurizer (and its streaming parts) and style code of a style version, from
         the process's cache (blocking: call it in the pool)."""
-        from psfa.audio.features import get_featurizer
+        from psfa.inference.companion import companion_dir
         from service.streaming.features import stream_parts
         from worker import inference as cached
 
         self.ctx.warm.wait()  # a warm-up in progress loads these models
-        from psfa.inference.companion import companion_dir
-
         folder = self.ctx.checkpoint_dir(style_version.id, style_version.checkpoint_key)
         ck = cached.load(self.ctx, folder)
-        feat = self.ctx.cached_model(f"featurizer:{ck.featurizer}", lambda: get_featurizer(ck.featurizer))
+        feat = cached.featurizer(self.ctx, ck.featurizer)
         parts = self.ctx.cached_model(f"stream-parts:{ck.featurizer}", lambda: stream_parts(ck.featurizer))
         style = None
         if ck.model.decomposition.has_style:
