@@ -372,17 +372,19 @@ def load_companion(checkpoint_dir: Path | str) -> Companion | None:
 
 def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress: Progress | None = None,
             transcript: str | None = None, chunk: int | None = None, precision: str = "auto",
-            recognise: bool = False):
+            recognise: bool = False, models: str = "all"):
     """Speech ``(S,)`` 16 kHz -> :class:`~psfa.export.animation.Animation` at 25 fps in ``style_code``.
 
     Loads the checkpoint (and its companion, when enrolled with one) and calls :func:`animate_loaded`; a
     long-lived process (the worker) keeps the loaded models and featurizers and calls it itself. The
     companion knows the enrolled subject's style only, so another ``style_code`` (a mix, another
-    subject's code) animates with the first model alone (``info["models"]`` 1).
+    subject's code) animates with the first model alone (``info["models"]`` 1), as does ``models``
+    ``first`` (:data:`~psfa.inference.companion.MODEL_CHOICES`).
     """
     ck = load_checkpoint(checkpoint_dir)
+    companion = for_style(load_companion(checkpoint_dir), ck, style_code, models) if models != "first" else None
     return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
-                          precision, recognise, companion=for_style(load_companion(checkpoint_dir), ck, style_code))
+                          precision, recognise, companion=companion)
 
 
 def animate_loaded(audio: np.ndarray, ck, feat, style_code, progress: Progress | None = None,

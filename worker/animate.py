@@ -55,7 +55,7 @@ def run_animate(run: JobRun) -> None:
         transcript = None
     with run.stage("animate", *INFER):
         anim = cached.animate(ctx, audio, checkpoint, style.code, progress=run.progress, transcript=transcript,
-                              recognise=closures == "recognise")
+                              recognise=closures == "recognise", models=inp.get("models") or "all")
     artifacts: list[Artifact] = []
     outputs = list(inp.get("outputs") or ["npz"])
     with run.stage("export", *EXPORT):

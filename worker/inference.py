@@ -39,9 +39,9 @@ def load_companion(ctx: WorkerContext, checkpoint_dir: Path):
 
 
 def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_code, progress=None,
-            transcript: str | None = None, recognise: bool = False):
+            transcript: str | None = None, recognise: bool = False, models: str = "all"):
     """Speech ``(S,)`` 16 kHz -> Animation at 25 fps (as ``pipeline.animate``, with cached models; with a
-    ``transcript``, closed lips on its /p b m/)."""
+    ``transcript``, closed lips on its /p b m/; ``models`` ``first``: without the companion)."""
     from psfa.inference.companion import for_style
     from psfa.pipeline import animate_loaded
 
@@ -50,7 +50,7 @@ def animate(ctx: WorkerContext, audio: np.ndarray, checkpoint_dir: Path, style_c
     with inference_threads(ctx):
         return animate_loaded(audio, ck, featurizer(ctx, ck.featurizer), style_code, progress, transcript=transcript,
                               precision=ctx.settings.inference_precision, recognise=recognise, aligner=ctx.aligner,
-                              companion=for_style(load_companion(ctx, checkpoint_dir), ck, style_code))
+                              companion=for_style(load_companion(ctx, checkpoint_dir), ck, style_code, models))
 
 
 def inference_threads(ctx: WorkerContext):

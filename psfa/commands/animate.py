@@ -25,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recognise-words", action="store_true",
                    help="without --transcript: recognise the (English) words with pocketsphinx and close the lips "
                         "on their /p b m/ (slower: 0.2-0.4 s per second of speech)")
+    p.add_argument("--models", choices=("all", "first"), default="all",
+                   help="a two-model style (a `fast` enrollment): `all` animates with the mean of both (the default), "
+                        "`first` with its first model alone (faster: the companion's phone recogniser is skipped)")
     p.add_argument("-o", "--out", type=Path, required=True, help="animation .npz to write")
     p.set_defaults(func=run)
 
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     audio = load_audio(args.audio)
     with progress_bar("animate") as progress:
         anim = animate(audio, model, style, progress=progress, transcript=transcript, chunk=args.chunk,
-                       precision=args.precision, recognise=args.recognise_words)
+                       precision=args.precision, recognise=args.recognise_words, models=args.models)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     anim.save_npz(args.out)
     sys.stdout.write(json.dumps({"animation": str(args.out), "frames": int(anim.displacements.shape[0]),

@@ -12,8 +12,9 @@ ratio 0.741-0.756 against 0.764, lip-gap correlation 0.64-0.66 against 0.56, clo
 against 0.69).
 
 The first model stays *the* checkpoint: the style version's code, identity, closure shape and topology
-are its; the companion only adds its prediction (:func:`predict`), and streaming, which cannot run the
-phone recogniser in chunks, uses the first model alone.
+are its; the companion only adds its prediction (:func:`predict`). Streaming, which cannot run the
+phone recogniser in chunks, uses the first model alone, and so does a request that asks for ``first``
+(:data:`MODEL_CHOICES`: a latency-bound caller; the recogniser is most of a two-model animation's time).
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ log = logging.getLogger(__name__)
 
 #: the companion's folder inside an enrolled checkpoint folder
 COMPANION = "companion"
+#: which of a style's models animate a request: ``all`` (the mean of both, the default) or ``first`` (the
+#: first model alone: about a quarter of the time through the API on a 10 s clip, at the single model's quality)
+MODEL_CHOICES = ("all", "first")
 
 
 @dataclass(frozen=True)
@@ -61,11 +65,14 @@ def companion_of(ck, feat) -> Companion:
     return Companion(ck, feat, style)
 
 
-def for_style(companion: Companion | None, ck, style_code) -> Companion | None:
-    """``companion`` when ``style_code`` is the enrolled subject's own (the first model's ``style_code`` in
-    ``ck.meta``), else None: the companion knows that subject's style only, so a mix or another
-    subject's code animates with the first model alone."""
-    if companion is None:
+def for_style(companion: Companion | None, ck, style_code, models: str = "all") -> Companion | None:
+    """The companion to run beside ``ck`` for one request: ``companion`` when ``style_code`` is the enrolled
+    subject's own (the first model's ``style_code`` in ``ck.meta``) and ``models`` is ``all``, else None.
+    The companion knows that subject's style only, so a mix or another subject's code animates with the
+    first model alone; so does ``models`` ``first`` (:data:`MODEL_CHOICES`)."""
+    if models not in MODEL_CHOICES:
+        raise UserError(f"models must be one of {', '.join(MODEL_CHOICES)}; got {models!r}")
+    if companion is None or models == "first":
         return None
     own = np.asarray(ck.meta.get("style_code", []), np.float32)
     code = np.asarray(style_code, np.float32).reshape(-1)

@@ -28,7 +28,7 @@ from service.media import check_audio
 from service.registry.ids import new_id
 from service.registry.models import Artifact, Job, StyleVersion, Subject
 from service.routes.common import scoped_get
-from service.schemas.animations import AnimationTextRequest, Closures, OutputFormat
+from service.schemas.animations import MODELS_DESCRIPTION, AnimationTextRequest, Closures, Models, OutputFormat
 from service.schemas.common import PROBLEM_RESPONSES
 from service.schemas.jobs import JobEnvelope
 from service.uploads import content_type_for, extension_for, spool
@@ -38,6 +38,7 @@ router = APIRouter(prefix="/v1/animations", tags=["animations"], responses=PROBL
 
 _FORMATS = set(OutputFormat.__args__)  # type: ignore[attr-defined]
 _CLOSURES: tuple[str, ...] = Closures.__args__  # type: ignore[attr-defined]
+_MODELS: tuple[str, ...] = Models.__args__  # type: ignore[attr-defined]
 TRANSCRIPT_MAX_CHARS = 20000
 _PREFER_WAIT = re.compile(r"(?:^|[;,\s])wait=(\d+(?:\.\d+)?)")
 
@@ -56,6 +57,7 @@ _MULTIPART_SCHEMA = {
                      "description": "`auto`: close the lips on the transcript's /p b m/ when one is given; "
                                     "`recognise`: without a transcript, recognise the (English) words first "
                                     "(0.2-0.4 s per second of speech; queued, never on the fast path); `off`"},
+        "models": {"type": "string", "enum": list(_MODELS), "default": "all", "description": MODELS_DESCRIPTION},
     },
 }
 
@@ -130,7 +132,8 @@ async def create_animation(request: Request, response: Response, principal: Prin
             return await _replayed(registry, principal, replay, response)
         style = await run_in_threadpool(_resolve_style, registry, principal, req.subject_id, req.style_version_id)
         job = animate_job(new_id("job"), principal.tenant_id, style,
-                          {"source": "text", "text": req.text, "voice": req.voice, "closures": req.closures},
+                          {"source": "text", "text": req.text, "voice": req.voice, "closures": req.closures,
+                           **({"models": req.models} if req.models != "all" else {})},
                           list(dict.fromkeys(req.outputs)),
                           max_attempts=settings.job_max_attempts, webhook_url=webhook)
         try:
@@ -146,13 +149,16 @@ async def create_animation(request: Request, response: Response, principal: Prin
         if not isinstance(audio, UploadFile):
             raise Problem("missing-file", "send the speech as a multipart file field named 'audio'")
         fields = {k: form.get(k) for k in ("subject_id", "style_version_id", "outputs", "webhook", "transcript",
-                                           "closures")}
+                                           "closures", "models")}
         if any(v is not None and not isinstance(v, str) for v in fields.values()):
-            raise Problem("validation-error",
-                          "subject_id, style_version_id, outputs, webhook, transcript and closures are text fields")
+            raise Problem("validation-error", "subject_id, style_version_id, outputs, webhook, transcript, closures "
+                                              "and models are text fields")
         fields["closures"] = fields["closures"] or "auto"
         if fields["closures"] not in _CLOSURES:
             raise Problem("validation-error", f"closures must be one of {', '.join(_CLOSURES)}; got {fields['closures']!r}")
+        fields["models"] = fields["models"] or "all"
+        if fields["models"] not in _MODELS:
+            raise Problem("validation-error", f"models must be one of {', '.join(_MODELS)}; got {fields['models']!r}")
         if fields["transcript"] is not None and len(cast(str, fields["transcript"])) > TRANSCRIPT_MAX_CHARS:
             raise Problem("validation-error", f"transcript is longer than {TRANSCRIPT_MAX_CHARS} characters")
         fields["transcript"] = (cast(str, fields["transcript"]) or "").strip() or None
@@ -196,7 +202,8 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
     with spool(audio.file, settings) as up:
         fp = idempotency.fingerprint(op, [up.sha256, fields["subject_id"], fields["style_version_id"], outputs,
                                           webhook, *([fields["transcript"]] if fields["transcript"] else []),
-                                          *([fields["closures"]] if fields["closures"] != "auto" else [])])
+                                          *([fields["closures"]] if fields["closures"] != "auto" else []),
+                                          *([f"models={fields['models']}"] if fields["models"] != "all" else [])])
         replay = idempotency.lookup(registry, principal.tenant_id, key, op, fp)
         if replay:
             with registry.session() as s:
@@ -218,6 +225,8 @@ def _create_from_upload(audio: UploadFile, fields: dict, outputs: list[str], web
         speech["transcript"] = fields["transcript"]
     if fields["closures"] != "auto":
         speech["closures"] = fields["closures"]
+    if fields["models"] != "all":
+        speech["models"] = fields["models"]
     job = animate_job(job_id, principal.tenant_id, style, speech, outputs, max_attempts=settings.job_max_attempts, webhook_url=webhook,
                       measured={"duration_s": round(info.duration_s, 3)})
     try:

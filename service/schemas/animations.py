@@ -15,6 +15,14 @@ OutputFormat = Literal["npz", "obj", "ply", "glb", "mp4", "arkit"]
 #: slower, so never on the API's fast path), ``off``.
 Closures = Literal["auto", "recognise", "off"]
 
+#: Which of the style's models animate (psfa.inference.companion.MODEL_CHOICES): ``all``, the mean of both
+#: models of a two-model style (the default, the better animation), or ``first``, the first model alone
+#: (about a quarter of the API's time on a 10 s clip on the 2-core box; docs/benchmarks/service.md).
+Models = Literal["all", "first"]
+MODELS_DESCRIPTION = ("`all`: the mean of the style's models (two for a `fast` enrollment; the better animation); "
+                      "`first`: its first model alone, for latency-bound callers (about a quarter of the time; "
+                      "the job's output `models` says how many ran)")
+
 
 class AnimationTextRequest(BaseModel):
     """Speak ``text`` with espeak-ng and animate it in a subject's style."""
@@ -29,6 +37,7 @@ class AnimationTextRequest(BaseModel):
     closures: Closures = Field(default="auto", description="`auto`: close the lips on every /p b m/ of the text "
                                "(forced alignment of the synthesized speech to it; the job's output says how many); "
                                "`off`: as the audio encoder predicts them")
+    models: Models = Field(default="all", description=MODELS_DESCRIPTION)
 
     @model_validator(mode="after")
     def _one_style(self) -> AnimationTextRequest:

@@ -81,6 +81,43 @@ def test_animation_is_the_mean_of_the_two_models(enrolled, recording):
                                                                    other).displacements, atol=1e-6)
 
 
+def test_models_first_animates_with_the_first_model_alone(enrolled, recording):
+    """A latency-bound caller asks for ``first``: the first model's animation, as if enrolled without a
+    companion; a value other than ``all`` / ``first`` is a clear error."""
+    from psfa.audio.features import get_featurizer
+    from psfa.pipeline import animate, animate_loaded
+    from psfa.training.checkpoint import load_checkpoint
+
+    audio = recording.audio[: 16000 * 2]
+    ck = load_checkpoint(enrolled.checkpoint_dir)
+    first = animate(audio, enrolled.checkpoint_dir, enrolled.style_code, models="first")
+    assert first.info["models"] == 1
+    want = animate_loaded(audio, ck, get_featurizer(ck.featurizer), enrolled.style_code).displacements
+    np.testing.assert_allclose(first.displacements, want, atol=1e-6)
+    both = animate(audio, enrolled.checkpoint_dir, enrolled.style_code, models="all")
+    assert both.info["models"] == 2 and np.abs(both.displacements - first.displacements).mean() > 1e-4
+    with pytest.raises(UserError, match="models must be one of all, first; got 'both'"):
+        animate(audio, enrolled.checkpoint_dir, enrolled.style_code, models="both")
+
+
+def test_cli_animates_a_paired_style_with_both_or_the_first_model(enrolled, recording, tmp_path, capsys):
+    import json
+
+    from psfa.cli import main
+    from psfa.export.wav import write_wav
+
+    wav = write_wav(tmp_path / "speech.wav", recording.audio[: 16000 * 2], 16000)
+    said = {}
+    for models in ("all", "first"):
+        assert main(["animate", str(wav), "--model", str(enrolled.checkpoint_dir), "--models", models,
+                     "-o", str(tmp_path / f"{models}.npz")]) == 0
+        said[models] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["models"]
+    assert said == {"all": 2, "first": 1}
+    with pytest.raises(SystemExit) as bad:  # argparse: one line on stderr, exit 2
+        main(["animate", str(wav), "--model", str(enrolled.checkpoint_dir), "--models", "both", "-o", "x.npz"])
+    assert bad.value.code == 2 and "invalid choice: 'both'" in capsys.readouterr().err
+
+
 def test_closures_apply_to_the_mean(enrolled):
     """With a transcript, the averaged animation is closed on the aligned /p b m/ (the first model's
     closure shape), not each model before averaging."""
@@ -112,6 +149,10 @@ def test_worker_cache_animates_as_the_pipeline(enrolled, recording, tmp_path):
     want = animate(audio, enrolled.checkpoint_dir, enrolled.style_code)
     assert got.info["models"] == 2
     np.testing.assert_allclose(got.displacements, want.displacements, atol=1e-5)
+    alone = cached.animate(ctx, audio, enrolled.checkpoint_dir, enrolled.style_code, models="first")
+    assert alone.info["models"] == 1
+    np.testing.assert_allclose(alone.displacements, animate(audio, enrolled.checkpoint_dir, enrolled.style_code,
+                                                            models="first").displacements, atol=1e-6)
     assert {k for k in ctx.models if not k.startswith("featurizer:")} == {
         str(enrolled.checkpoint_dir.resolve()), str((enrolled.checkpoint_dir / "companion").resolve())}
 

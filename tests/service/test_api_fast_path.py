@@ -76,10 +76,11 @@ def warm_api(api):
     fast.stop()
 
 
-def _post(api, sub: str, wav: Path, outputs: str = "npz", key: str | None = None, **headers):
+def _post(api, sub: str, wav: Path, outputs: str = "npz", key: str | None = None, form: dict | None = None,
+          **headers):
     with open(wav, "rb") as f:
         return api.client.post("/v1/animations", headers=api.h(key, **headers),
-                               data={"subject_id": sub, "outputs": outputs}, files={"audio": ("s.wav", f)})
+                               data={"subject_id": sub, "outputs": outputs, **(form or {})}, files={"audio": ("s.wav", f)})
 
 
 def test_warm_up_loads_the_featurizer_and_the_current_styles(warm_api) -> None:
@@ -141,6 +142,39 @@ def test_a_style_with_a_companion_animates_with_the_mean_of_both_models(api, med
         fast.stop()
     want = animate(load_audio(media["wav"]), folder, code).displacements
     np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+def test_models_first_animates_a_paired_style_with_its_first_model(api, media, published) -> None:
+    """``models=first`` (a latency-bound caller): the job runs the first model alone and says so; a bad
+    value is a 422 problem and stores no job."""
+    import numpy as np
+
+    from psfa.audio.decode import load_audio
+    from psfa.pipeline import animate
+
+    sub, folder, code = _pair_subject(api)
+    fast: FastAnimator = api.app.state.fast_animate
+    fast.start()
+    try:
+        fast.ctx.warm.wait(300)
+        r = _post(api, sub, media["wav"], form={"models": "first"}, **{"Prefer": "wait=60"})
+        assert r.status_code == 200, r.text
+        job = r.json()
+        assert job["status"] == "succeeded" and job["output"]["models"] == 1 and job["input"]["models"] == "first"
+        got = np.load(io.BytesIO(api.client.get(job["urls"]["artifacts"]["npz"], headers=api.h()).content))
+        with api.app.state.registry.session() as s:
+            before = s.query(Job).count()
+        bad = _post(api, sub, media["wav"], form={"models": "both"})
+        assert bad.status_code == 422 and bad.headers["content-type"].startswith("application/problem+json")
+        assert bad.json()["type"].endswith("/validation-error") and "models must be one of all, first" in bad.json()["detail"]
+        with api.app.state.registry.session() as s:
+            assert s.query(Job).count() == before
+    finally:
+        fast.stop()
+    want = animate(load_audio(media["wav"]), folder, code, models="first").displacements
+    np.testing.assert_allclose(got["displacements"], want, atol=1e-4)
+    both = animate(load_audio(media["wav"]), folder, code).displacements
+    assert np.abs(both - want).mean() > 1e-4  # the two-model animation differs
 
 
 def test_other_jobs_and_busy_slots_go_to_the_queue(warm_api, media, published) -> None:

@@ -97,6 +97,8 @@ def test_animation_inputs(api, media) -> None:
     _problem(c.post("/v1/animations", headers=api.h(), json={"text": "hi", "subject_id": sub_b}), 404, "not-found")
     _problem(c.post("/v1/animations", headers=api.h(), json={"text": "hi", "subject_id": sub_a,
                                                              "outputs": ["gif"]}), 422, "validation-error")
+    _problem(c.post("/v1/animations", headers=api.h(), json={"text": "hi", "subject_id": sub_a,
+                                                             "models": "both"}), 422, "validation-error")
     _problem(c.post("/v1/animations", content=b"text", headers=api.h(**{"Content-Type": "text/plain"})), 415,
              "unsupported-media-type")
     _problem(c.post("/v1/animations", headers=api.h(), data={"subject_id": sub_a}), 422, "missing-file")
