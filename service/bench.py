@@ -6,7 +6,8 @@
 3. ``POST /v1/animations`` with 10 s of audio -> finished NPZ, warm worker, ``Prefer: wait`` (on a
    ``tiny`` subject, whose features are log-mel).
 4. Upload of a 60 s video -> usable style with the ``fast`` preset (needs the base model), then 3. again
-   on that subject: the default featurizer of the shipped base (``animate_10s_fast``).
+   on that subject: the mean of its two models (``animate_10s_fast``), then its first model alone
+   (``models=first``: ``animate_10s_fast_first``).
 """
 
 from __future__ import annotations
@@ -221,24 +222,27 @@ def enroll(server: Server, video: Path, preset: str, timeout: float) -> tuple[di
     return job, time.perf_counter() - t0
 
 
-def bench_animate(server: Server, subject_id: str, work: Path, repeats: int) -> dict:
+def bench_animate(server: Server, subject_id: str, work: Path, repeats: int, models: str = "all") -> dict:
+    """10 s of speech -> finished NPZ, ``repeats`` times after one warm-up; ``models``: the request's field."""
     from psfa.audio.decode import load_audio
 
     audio = load_audio(SHARED / "audio" / "a_en_jfk.flac")[: 10 * 16000]
     wav = work / "speech10.wav"
     _write_wav(wav, audio)
-    times, statuses = [], []
+    times, statuses, ran = [], [], set()
     for i in range(repeats + 1):
         t0 = time.perf_counter()
         with open(wav, "rb") as f:
             r = httpx.post(server.url + "/v1/animations", headers={**server.headers, "Prefer": "wait=60"}, timeout=90,
-                           data={"subject_id": subject_id, "outputs": "npz"}, files={"audio": ("s.wav", f)})
+                           data={"subject_id": subject_id, "outputs": "npz", "models": models},
+                           files={"audio": ("s.wav", f)})
         job = r.json()
         if job["status"] not in ("succeeded", "failed"):
             job = _wait_job(server, job["id"], 120)
         npz = httpx.get(server.url + job["urls"]["artifacts"]["npz"], headers=server.headers, timeout=30)
         elapsed = time.perf_counter() - t0
         statuses.append(job["status"])
+        ran.add((job.get("output") or {}).get("models"))
         if i > 0:  # the first request warms the worker (imports, model load)
             times.append(elapsed)
         else:
@@ -246,13 +250,15 @@ def bench_animate(server: Server, subject_id: str, work: Path, repeats: int) -> 
         assert npz.status_code == 200
     return {"audio_seconds": 10.0, "repeats": repeats, "warmup_s": round(warmup, 3),
             "p50_s": round(statistics.median(times), 3), "max_s": round(max(times), 3),
-            "min_s": round(min(times), 3), "statuses": sorted(set(statuses))}
+            "min_s": round(min(times), 3), "statuses": sorted(set(statuses)), "models_requested": models,
+            "models_ran": sorted(m for m in ran if m is not None)}
 
 
 def run(out_dir: Path, quick: bool) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results: dict = {"quick": quick, "cpus": os.cpu_count(), "machine_note": "2 cores shared with other engineers",
+    results: dict = {"quick": quick, "cpus": os.cpu_count(), "cpu_model": _cpu_model(),
+                     "machine_note": "2 cores shared with other engineers",
                      "loadavg_start": [round(x, 2) for x in os.getloadavg()]}
     root = Path(tempfile.mkdtemp(prefix="psfa-bench-"))
     try:
@@ -280,6 +286,7 @@ def run(out_dir: Path, quick: bool) -> dict:
                                                         "metrics": (job["output"] or {}).get("metrics")}
                     if job["status"] == "succeeded":  # the shipped base's featurizer (the tiny preset's is logmel)
                         results["animate_10s_fast"] = bench_animate(stack, job["subject_id"], root, 7)
+                        results["animate_10s_fast_first"] = bench_animate(stack, job["subject_id"], root, 7, "first")
             finally:
                 stack.stop()
         else:
@@ -289,6 +296,16 @@ def run(out_dir: Path, quick: bool) -> dict:
     results["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     (out_dir / "service.json").write_text(json.dumps(results, indent=2))
     return results
+
+
+def _cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo ("" where there is none): the project's boxes differ by
+    1.3-2x on the same commit, so every result file names its machine."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+    return next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "")
 
 
 def main(argv: list[str] | None = None) -> None:
