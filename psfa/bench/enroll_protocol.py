@@ -15,6 +15,10 @@ against the tracking of the validation clip:
 - bilabial closure recall and false closures (/p b m/ from forced alignment of the transcript);
 - own-style gain: AVD-L with the other persons' enrolled models and styles over the own one, minus 1;
 - the same audio with white noise at ``noise_snr_db`` (AVD-L change against clean).
+- real noise and other languages (``conditions``, with ``conditions_audio``): the DreamTalk noise set
+  against the clean sentence's animation, and the mouth's movement on German, Spanish, French, Japanese
+  and Chinese clips against the person's tracking (:mod:`psfa.bench.speech_conditions`: these clips have
+  no video, so no truth);
 - the in-sample fit (``fit``): the enrolled model on its own training video, scored the same way (its
   offset estimated by the same reference model as the validation clips'), which tells a fine-tune that
   cannot fit its data from one that fits it and does not carry it to another clip.
@@ -46,6 +50,7 @@ from psfa.audio.augment import add_noise
 from psfa.audio.features import get_featurizer
 from psfa.bench import metrics as M
 from psfa.bench import plots
+from psfa.bench import speech_conditions as SC
 from psfa.bench.real import Source, concat_recordings, load_source
 from psfa.errors import UserError
 from psfa.export.animation import Animation
@@ -98,6 +103,8 @@ class EnrollProtocolConfig:
     ensembles: tuple[tuple[str, tuple[str, ...]], ...] = ()
     """Output ensembles scored beside the bases, as (name, member bases of this run): the person's
     enrolled models on those bases animate the same audio and their displacements are averaged."""
+    conditions_audio: str | None = None
+    """The shared audio folder whose noise set and non-English clips are scored (``conditions``); None: not."""
 
 
 def load_protocol(data_dir: Path, names: list[str] | None = None, path: Path = PROTOCOL
@@ -300,6 +307,9 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                            for s in enrolled[members[0]]}
     rng = np.random.default_rng(0)
     assert topology is not None  # set by the first enrolment
+    clips = SC.load_clips(Path(cfg.conditions_audio)) if cfg.conditions_audio else None
+    if cfg.conditions_audio and clips is None:
+        raise UserError(f"the noise set and language clips are not all under {cfg.conditions_audio}")
     for person in persons:
         v = vals[person.subject_id]
         entry: dict[str, Any] = {"name": person.name, "subject": person.subject_id, "kind": person.kind, "note": person.note,
@@ -330,6 +340,8 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
                 "closure": closure.to_dict(), "closure_threshold": thr.to_dict(),
                 "other_styles_avd_l": others, "own_style_gain": other_mean / max(clean["avd_l"], 1e-9) - 1.0,
             }
+            if clips is not None:
+                entry["bases"][bname]["conditions"] = _conditions(model, clips, v, topology, thr.threshold_mm)
             curves[bname] = preds[0]
             log.info("%s on %s: AVD-L %.3f (%.2fx static), gap corr %.2f, amp %.2f, own-style gain %.1f%%",
                      person.name, bname, clean["avd_l"], clean["ratio_l"], clean["gap_corr"], clean["amp_ratio"],
@@ -347,9 +359,31 @@ def run_enroll_protocol(bases: dict[str, Path], persons: list[ProtocolPerson], w
         results["by_base"][bname]["noisy_avd_l_change"] = float(np.mean([r["noisy_avd_l_change"] for r in rows]))
         results["by_base"][bname]["fit"] = {k: float(np.mean([r["fit"][k] for r in rows]))
                                              for k in ("ratio_l", "gap_corr", "amp_ratio")}
+        if clips is not None:
+            results["by_base"][bname]["conditions"] = {
+                part: mean_over_persons([r["conditions"][part] for r in rows]) for part in ("noise", "languages")}
         results["by_base"][bname]["breakdown"] = {
             k: float(np.mean([r["clean"]["breakdown"][k] for r in rows])) for k in rows[0]["clean"]["breakdown"]}
     return results
+
+
+def _conditions(members: _Enrolled, clips: SC.ConditionClips, vals: list[_Validation], topology,
+                threshold_mm: float) -> dict:
+    """The person's model(s) on the noise set and the language clips (:mod:`psfa.bench.speech_conditions`)."""
+    identity = vals[0].rec.identity
+
+    def predict(audio: np.ndarray, frames: int) -> np.ndarray:
+        return _predict(members, audio, frames)
+
+    return {"noise": SC.score_noise(predict, clips, identity, topology),
+            "languages": SC.score_languages(predict, clips, identity, topology,
+                                            [x.gt_gap[x.keep[: len(x.gt_gap)]] for x in vals], threshold_mm)}
+
+
+def mean_over_persons(per_person: list[dict]) -> dict:
+    """``{label: {figure: mean}}`` over the persons' ``{label: {figure: value}}`` dicts (:func:`finite_mean`)."""
+    first = per_person[0] if per_person else {}
+    return {label: {key: finite_mean([p[label][key] for p in per_person]) for key in first[label]} for label in first}
 
 
 def _ensemble_info(infos: list[dict], members: tuple[str, ...]) -> dict:

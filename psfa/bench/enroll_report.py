@@ -58,6 +58,7 @@ def enroll_markdown(results: dict) -> str:
         lines += _breakdown(results, bname)
     if len(results["bases"]) > 1:
         lines += _comparison(results)
+    lines += _conditions(results)
     files = sorted({f for p in results["persons"] for f in p.get("files", {}).values()})
     lines += ["", "Files: " + ", ".join(f"`{f}`" for f in files) + " (side-by-side MP4s carry the clips' audio "
               "and are not committed)."]
@@ -130,6 +131,31 @@ def _comparison(results: dict) -> list[str]:
                   + (["train ratio", "train corr"] if fitted else []), means),
             "", f"## Static ratio per person (in brackets: AVD-L against `{ref}`)", "",
             table(["person"] + [f"`{b}`" for b in names], per_person)]
+
+
+def _conditions(results: dict) -> list[str]:
+    """Markdown: real noise and other languages (:mod:`psfa.bench.speech_conditions`), means over the
+    persons, one column group per base; nothing for runs without them."""
+    names = [b for b in results["bases"] if "conditions" in results["by_base"][b]]
+    if not names:
+        return []
+    cond = {b: results["by_base"][b]["conditions"] for b in names}
+    noise = [[label] + [f"{cond[b]['noise'][label][k]:.2f}" for b in names for k in ("drift", "gap_corr", "amp")]
+             for label in cond[names[0]]["noise"]]
+    langs = [[label] + [f"{cond[b]['languages'][label][k]:.2f}" for b in names for k in ("amp_vs_tracked", "closed_share")]
+             + [f"{cond[names[0]]['languages'][label]['tracked_closed_share']:.2f}"]
+             for label in cond[names[0]]["languages"]]
+    return ["", "## Real noise and other languages (no tracking of these clips: means over persons)", "",
+            "The DreamTalk noise set: each person's model animates the clean sentence and its noisy versions. "
+            "`drift` = AVD-L of the noisy animation against the clean one / AVD-L of the clean one against a "
+            "still face (0 = the noise changes nothing, 1 = a change as large as the motion itself); `corr` = "
+            "inner-lip gap correlation with the clean animation; `amp` = std of the noisy gap / the clean one's.", "",
+            table(["noise"] + [f"`{b}` {k}" for b in names for k in ("drift", "corr", "amp")], noise), "",
+            "Speech in other languages (and two English clips for reference): `amp` = std of the animated "
+            "inner-lip gap / std of the person's tracked gap on the validation clips; `closed` = share of frames "
+            "animated with the lips closed (under the person's closure threshold); `tracked closed` = that share "
+            "in the person's tracking.", "",
+            table(["clip"] + [f"`{b}` {k}" for b in names for k in ("amp", "closed")] + ["tracked closed"], langs)]
 
 
 def _label_by_schedule(part: dict) -> dict:

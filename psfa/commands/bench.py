@@ -227,6 +227,15 @@ def _ensembles(specs: list[str]) -> tuple[tuple[str, tuple[str, ...]], ...]:
     return tuple(out)
 
 
+def _conditions_audio(data: Path) -> str | None:
+    """The shared audio folder when it holds the noise set and the language clips (scored beside the
+    protocol: psfa.bench.speech_conditions), else None."""
+    from psfa.bench.speech_conditions import missing
+
+    folder = Path(data) / "audio"
+    return str(folder) if folder.is_dir() and not missing(folder) else None
+
+
 def run_enroll_quality(args: argparse.Namespace) -> int:
     import time
 
@@ -295,7 +304,7 @@ def run_enroll_quality(args: argparse.Namespace) -> int:
                               EnrollProtocolConfig(threads=args.threads, overrides=overrides,
                                                    reuse_enrolled=args.reuse_enrolled,
                                                    transcript_closures=args.transcript_closures,
-                                                   ensembles=ensembles),
+                                                   ensembles=ensembles, conditions_audio=_conditions_audio(data)),
                               progress=_progress_bar())
     res.update({"machine": machine, "notes": notes, "seconds": round(time.perf_counter() - t0, 1)})
     write_results(out / "results.json", res)

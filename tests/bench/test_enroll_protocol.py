@@ -107,15 +107,37 @@ def test_tiny_run_scores_two_persons(shared_data, tmp_path, settings_env):
     assert "val_offset" in res["persons"][0] and "raw" in res["persons"][0]["bases"]["shipped"]
     again = run_enroll_protocol({"shipped": default_base_model()}, persons[:1] + persons[1:], tmp_path / "work",
                                 tmp_path / "out2", EnrollProtocolConfig(preset="tiny", render_seconds=1.0,
-                                                                        render_size=96, reuse_enrolled=True))
+                                                                        render_size=96, reuse_enrolled=True,
+                                                                        conditions_audio=str(shared_data / "audio")))
     first, second = res["persons"][0]["bases"]["shipped"], again["persons"][0]["bases"]["shipped"]
     assert second["enroll"]["reused"] and second["clean"]["avd_l"] == pytest.approx(first["clean"]["avd_l"])
+    _check_conditions(again)
     _check_ensembles(shared_data, persons, tmp_path, first)
     res.update({"machine": {"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1,
                             "load_average_1m": 0.0}, "seconds": 1.0})
     text = enroll_markdown(res)
     assert "Grid A" in text and "static" in text and "oracle gain" in text and "In-sample fit" in text
     assert res["by_base"]["shipped"]["fit"]["ratio_l"] == pytest.approx(res["by_base"]["shipped"]["ratio_l"], rel=1e-5)
+
+
+def _check_conditions(res: dict) -> None:
+    """The real-noise and language figures of an enrolled model: every clip scored, louder meeting noise
+    moving the animation further from the clean sentence's, and the section in the report."""
+    from psfa.bench import speech_conditions as SC
+
+    for p in res["persons"]:
+        cond = p["bases"]["shipped"]["conditions"]
+        assert set(cond["noise"]) == set(SC.NOISY) and set(cond["languages"]) == set(SC.LANGUAGES)
+        assert cond["noise"]["meeting 20 dB"]["drift"] < cond["noise"]["meeting 0 dB"]["drift"]
+        assert all(v["amp_vs_tracked"] > 0 for v in cond["languages"].values())
+    means = res["by_base"]["shipped"]["conditions"]
+    first = res["persons"][0]["bases"]["shipped"]["conditions"]["noise"]["office 0 dB"]["drift"]
+    second = res["persons"][1]["bases"]["shipped"]["conditions"]["noise"]["office 0 dB"]["drift"]
+    assert means["noise"]["office 0 dB"]["drift"] == pytest.approx((first + second) / 2)
+    res = dict(res, machine={"cpu": "x", "cores": 2, "gpu": None, "torch": "t", "torch_threads": 1,
+                             "load_average_1m": 0.0}, seconds=1.0, notes=[])
+    text = enroll_markdown(res)
+    assert "## Real noise and other languages" in text and "cafeteria 0 dB" in text and "| zh |" in text
 
 
 def _check_ensembles(shared_data, persons, tmp_path, first: dict) -> None:
