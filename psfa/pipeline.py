@@ -382,7 +382,7 @@ def animate(audio: np.ndarray, checkpoint_dir: Path | str, style_code, progress:
     ``first`` (:data:`~psfa.inference.companion.MODEL_CHOICES`).
     """
     ck = load_checkpoint(checkpoint_dir)
-    companion = for_style(load_companion(checkpoint_dir), ck, style_code, models) if models != "first" else None
+    companion = for_style(load_companion(checkpoint_dir) if models != "first" else None, ck, style_code, models)
     return animate_loaded(audio, ck, get_featurizer(ck.featurizer), style_code, progress, transcript, chunk,
                           precision, recognise, companion=companion)
 

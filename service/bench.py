@@ -29,6 +29,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from psfa.bench.machine import cpu_model
 from service.bench_service import free_port, health_is_warm, stop_group
 
 log = logging.getLogger(__name__)
@@ -257,7 +258,7 @@ def bench_animate(server: Server, subject_id: str, work: Path, repeats: int, mod
 def run(out_dir: Path, quick: bool) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results: dict = {"quick": quick, "cpus": os.cpu_count(), "cpu_model": _cpu_model(),
+    results: dict = {"quick": quick, "cpus": os.cpu_count(), "cpu_model": cpu_model(),
                      "machine_note": "2 cores shared with other engineers",
                      "loadavg_start": [round(x, 2) for x in os.getloadavg()]}
     root = Path(tempfile.mkdtemp(prefix="psfa-bench-"))
@@ -296,16 +297,6 @@ def run(out_dir: Path, quick: bool) -> dict:
     results["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     (out_dir / "service.json").write_text(json.dumps(results, indent=2))
     return results
-
-
-def _cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo ("" where there is none): the project's boxes differ by
-    1.3-2x on the same commit, so every result file names its machine."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return ""
-    return next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from psfa.audio.decode import SAMPLE_RATE, load_audio
+from psfa.audio.frames import FPS
 from psfa.bench import metrics as M
 from psfa.topology import Topology
 
@@ -47,7 +48,6 @@ LANGUAGES = {"en (clean narrative)": CLEAN, "en (JFK)": "a_en_jfk.flac", "de": "
              "ja": "a_ja_dreamtalk_japan1.wav", "zh": "a_zh_dreamtalk_chinese1.wav"}
 #: at most this much of each clip is animated
 MAX_SECONDS = 10.0
-FPS = 25.0
 
 #: ``(audio (S,) 16 kHz, frames) -> displacements (frames, N, 3)``: a person's enrolled model(s)
 Predict = Callable[[np.ndarray, int], np.ndarray]
